@@ -1,0 +1,402 @@
+"""Typed messages published by ifi-gateway, defined once for the gateway and its clients.
+
+Every message travels as a msgpack map with string keys. The key order of ``to_dict`` is the
+canonical order of ``schemas/`` (and of the Rust structs), so that Python and Rust write the same
+bytes for the same message. The frame classes are plain slotted dataclasses: the gateway builds
+tens of thousands of them a second, so construction stays cheap and nested flag groups are
+immutable named tuples shared from lookup tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, NamedTuple
+
+import msgpack
+
+MSGPACK_ENCODING = "application/msgpack"
+FRAME_KINDS = ("oi", "legacy", "extended", "status")
+
+#: IFI's default code: volts = raw * 15.64 / 256.
+DEFAULT_BATTERY_SCALE = 15.64 / 256
+
+
+class JoystickPort(NamedTuple):
+    """One OI joystick port: axes 0-255 (127 centre by convention) and its four buttons."""
+
+    x: int
+    y: int
+    wheel: int
+    aux: int
+    trigger: bool
+    top: bool
+    aux1: bool
+    aux2: bool
+
+
+class Leds(NamedTuple):
+    """LED byte 1 (bits 0-7) and LED byte 2 (bits 0-2). The red/green order flips between the
+    PWM pairs and the relay pairs, as on the OI's front panel."""
+
+    pwm1_green: bool
+    pwm1_red: bool
+    pwm2_green: bool
+    pwm2_red: bool
+    relay1_red: bool
+    relay1_green: bool
+    relay2_red: bool
+    relay2_green: bool
+    switch1: bool
+    switch2: bool
+    switch3: bool
+
+
+class AuxFlags(NamedTuple):
+    """The AUX byte ("Robot Controller" indicators); bits 0, 3 and 6 are reserved."""
+
+    dead_main_battery: bool
+    valid_rx: bool
+    low_main_battery: bool
+    code_violation: bool
+    low_backup_battery: bool
+
+
+AUX_FLAG_BITS = (1, 2, 4, 5, 7)
+
+
+def _bits(value: int, positions: tuple[int, ...] | range) -> list[bool]:
+    return [bool(value >> b & 1) for b in positions]
+
+
+def leds_from_bytes(led1: int, led2: int) -> Leds:
+    return LEDS_TABLE[(led2 & 0x07) << 8 | led1]
+
+
+def aux_flags_from_byte(aux: int) -> AuxFlags:
+    return AUX_TABLE[aux]
+
+
+#: Every possible flag group, built once: frames share these immutable values.
+LEDS_TABLE: tuple[Leds, ...] = tuple(
+    Leds(*_bits(i & 0xFF, range(8)), *_bits(i >> 8, range(3))) for i in range(8 * 256)
+)
+AUX_TABLE: tuple[AuxFlags, ...] = tuple(AuxFlags(*_bits(i, AUX_FLAG_BITS)) for i in range(256))
+# Their wire maps, looked up by value (copied on use, so callers may change them).
+_LED_DICTS = {v: v._asdict() for v in LEDS_TABLE}
+_AUX_DICTS = {v: v._asdict() for v in AUX_TABLE}
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid ifi-gateway message; the text says which field failed."""
+
+
+@dataclass(slots=True)
+class Frame:
+    """Fields common to every frame. ``seq`` counts accepted packets on one link and is shared by
+    every message made from the same packet; ``rx_time_ns`` is when the packet's last byte was
+    read (ns since the Unix epoch), stamped by the gateway's I/O shell."""
+
+    FRAME: ClassVar[str] = ""
+
+    seq: int
+    rx_time_ns: int
+    team: int
+    channel: int
+    packet_number: int
+    ctrl_a: int
+    ctrl_b: int
+    ctrl_c: int
+    checksum_a: int
+    checksum_b: int
+    raw: bytes
+
+    @property
+    def frame(self) -> str:
+        return self.FRAME
+
+    @property
+    def moding_a(self) -> int:
+        """CTRL_A bits 7-4, undocumented apart from the frame-type bit 4."""
+        return self.ctrl_a >> 4
+
+    @property
+    def moding_c(self) -> int:
+        """CTRL_C bits 7-6, undocumented apart from the frame-type bit 7."""
+        return self.ctrl_c >> 6
+
+    def to_dict(self) -> dict[str, Any]:
+        """The message as it goes on the wire: canonical key order, nested groups as maps."""
+        out: dict[str, Any] = {
+            "frame": self.FRAME, "seq": self.seq, "rx_time_ns": self.rx_time_ns,
+            "team": self.team, "channel": self.channel, "packet_number": self.packet_number,
+            "ctrl_a": self.ctrl_a, "ctrl_b": self.ctrl_b, "ctrl_c": self.ctrl_c,
+            "moding_a": self.ctrl_a >> 4, "moding_c": self.ctrl_c >> 6,
+            "checksum_a": self.checksum_a, "checksum_b": self.checksum_b,
+        }
+        self._add_specific(out)
+        out["raw"] = self.raw
+        return out
+
+    def to_msgpack(self) -> bytes:
+        return msgpack.packb(self.to_dict(), use_bin_type=True)
+
+    def _add_specific(self, out: dict[str, Any]) -> None:
+        """Add the frame-specific fields in canonical order (explicit, for speed)."""
+        raise NotImplementedError
+
+
+@dataclass(slots=True)
+class OiFrame(Frame):
+    """OI -> RC packet (jumper on OI). Byte map (1-based): 3 p2 X, 4 SWITCHES_A, 5 p1 X,
+    6 SWITCHES_B, 7 p4 X, 8 CTRL_A, 9 p3 X, 10 CTRL_B, 11 p2 Y, 12 CTRL_C, 13 p1 Y, 14 PACKET
+    NUMBER, 15 p4 Y, 16 CHECKSUM_A, 17 p3 Y, 18 CHECKSUM_B, 19-22 wheels p2 p1 p4 p3,
+    23-26 aux p2 p1 p4 p3."""
+
+    FRAME: ClassVar[str] = "oi"
+
+    ports: tuple[JoystickPort, ...] = ()
+    switches_a: int = 0
+    switches_b: int = 0
+
+    def _add_specific(self, out: dict[str, Any]) -> None:
+        out["ports"] = [
+            {"x": x, "y": y, "wheel": w, "aux": a, "trigger": t, "top": top, "aux1": a1,
+             "aux2": a2}
+            for x, y, w, a, t, top, a1, a2 in self.ports
+        ]
+        out["switches_a"] = self.switches_a
+        out["switches_b"] = self.switches_b
+
+
+@dataclass(slots=True)
+class _RcFrame(Frame):
+    led1: int = 0
+    led2: int = 0
+    leds: Leds = LEDS_TABLE[0]
+    aux: int = 0
+    aux_flags: AuxFlags = AUX_TABLE[0]
+
+    def _add_rc(self, out: dict[str, Any]) -> None:
+        out["led1"] = self.led1
+        out["led2"] = self.led2
+        out["leds"] = _LED_DICTS[self.leds].copy()
+        out["aux"] = self.aux
+        out["aux_flags"] = _AUX_DICTS[self.aux_flags].copy()
+
+
+@dataclass(slots=True)
+class LegacyFrame(_RcFrame):
+    """RC -> OI frame 1 (CTRL_C bit 7 = 0, CTRL_A bit 4 = 0). Byte map: 3 PWM1, 4 LED2, 5 PWM2,
+    6 user byte 2, 7 PWM3, 9 PWM4, 11 PWM5, 13 PWM6, 15 PWM7, 17 PWM8, 19 PWM9, 20 LED1,
+    21-25 PWM10-14, 26 AUX."""
+
+    FRAME: ClassVar[str] = "legacy"
+
+    pwm: tuple[int, ...] = ()
+    user_byte2: int = 0
+
+    def _add_specific(self, out: dict[str, Any]) -> None:
+        out["pwm"] = list(self.pwm)
+        out["user_byte2"] = self.user_byte2
+        self._add_rc(out)
+
+
+@dataclass(slots=True)
+class ExtendedFrame(_RcFrame):
+    """RC -> OI frame 2 (CTRL_C bit 7 = 0, CTRL_A bit 4 = 1). Byte map: 3 PWM15, 4 LED2, 5 PWM16,
+    6 user byte 2, 7 zero, 9/11/13/15 user bytes 3-6, 17 user byte 1, 19 zero, 20 LED1, 21 zero,
+    22 reserved, 23 config 1, 24 user cmd, 25 config 2, 26 AUX. On robots with a breaker panel,
+    user bytes 3-6 carry its bytes D1-D4."""
+
+    FRAME: ClassVar[str] = "extended"
+
+    pwm15: int = 0
+    pwm16: int = 0
+    user_bytes: tuple[int, ...] = ()
+    config1: int = 0
+    config2: int = 0
+    user_cmd: int = 0
+    breakers_tripped: tuple[int, ...] = ()
+    breaker_alarm: bool = False
+
+    def _add_specific(self, out: dict[str, Any]) -> None:
+        out["pwm15"] = self.pwm15
+        out["pwm16"] = self.pwm16
+        out["user_bytes"] = list(self.user_bytes)
+        out["config1"] = self.config1
+        out["config2"] = self.config2
+        out["user_cmd"] = self.user_cmd
+        out["breakers_tripped"] = list(self.breakers_tripped)
+        out["breaker_alarm"] = self.breaker_alarm
+        self._add_rc(out)
+
+
+@dataclass(slots=True)
+class StatusFrame(_RcFrame):
+    """RC -> OI frame 3 (CTRL_C bit 7 = 1, CTRL_A bit 4 = 1). Byte map: 4 LED2, 6 user byte 2,
+    7 RC version, 17 main battery, 19 backup battery, 20 LED1, 23 master error, 24 user error,
+    25 user warning, 26 AUX; 3, 5, 9, 13, 15, 21, 22 reserved, 11 zero."""
+
+    FRAME: ClassVar[str] = "status"
+
+    user_byte2: int = 0
+    rc_version: int = 0
+    main_battery_raw: int = 0
+    main_battery_volts: float = 0.0
+    backup_battery_raw: int = 0
+    backup_battery_volts: float = 0.0
+    master_error: int = 0
+    user_error: int = 0
+    user_warning: int = 0
+
+    def _add_specific(self, out: dict[str, Any]) -> None:
+        out["user_byte2"] = self.user_byte2
+        out["rc_version"] = self.rc_version
+        out["main_battery_raw"] = self.main_battery_raw
+        out["main_battery_volts"] = self.main_battery_volts
+        out["backup_battery_raw"] = self.backup_battery_raw
+        out["backup_battery_volts"] = self.backup_battery_volts
+        out["master_error"] = self.master_error
+        out["user_error"] = self.user_error
+        out["user_warning"] = self.user_warning
+        self._add_rc(out)
+
+
+FRAME_CLASSES: dict[str, type[Frame]] = {
+    cls.FRAME: cls for cls in (OiFrame, LegacyFrame, ExtendedFrame, StatusFrame)
+}
+
+
+@dataclass(slots=True)
+class RawPacket:
+    """``<prefix>/<team>/raw``: every accepted packet, in order, as the 26 bytes that arrived."""
+
+    seq: int
+    rx_time_ns: int
+    frame: str
+    team: int
+    raw: bytes
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seq": self.seq, "rx_time_ns": self.rx_time_ns, "frame": self.frame,
+                "team": self.team, "raw": self.raw}
+
+    def to_msgpack(self) -> bytes:
+        return msgpack.packb(self.to_dict(), use_bin_type=True)
+
+
+@dataclass(slots=True)
+class Health:
+    """``<prefix>/gateway/<name>/health``, published once a second by every gateway."""
+
+    name: str
+    version: str
+    time_ns: int
+    uptime_s: float
+    source: str
+    source_state: str
+    source_error: str
+    detected_mode: str
+    locked: bool
+    team: int
+    teams_seen: tuple[int, ...]
+    bytes_read: int
+    bytes_discarded: int
+    packets: dict[str, int]
+    rates_hz: dict[str, float]
+    expected_rates_hz: dict[str, float]
+    resyncs: int
+    candidates_rejected: int
+    team_changes: int
+    undefined_frames: int
+    reconnects: int
+    published: int
+    recording: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["teams_seen"] = list(self.teams_seen)
+        return out
+
+    def to_msgpack(self) -> bytes:
+        return msgpack.packb(self.to_dict(), use_bin_type=True)
+
+
+Message = Frame | RawPacket | Health
+
+
+def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
+    try:
+        value = d[key]
+    except KeyError:
+        raise MessageError(f"missing field {key!r}") from None
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise MessageError(f"field {key!r} has the wrong type: {value!r}")
+    return value
+
+
+def frame_from_dict(d: dict[str, Any]) -> Frame:
+    """Rebuild a typed frame from its wire map (the inverse of ``Frame.to_dict``)."""
+    kind = d.get("frame")
+    cls = FRAME_CLASSES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise MessageError(f"unknown frame kind {kind!r}")
+    args: dict[str, Any] = {}
+    for f in fields(cls):
+        value = d.get(f.name)
+        if value is None:
+            raise MessageError(f"{kind}: missing field {f.name!r}")
+        if f.name == "ports":
+            value = tuple(JoystickPort(**p) for p in value)
+        elif f.name == "leds":
+            value = Leds(**value)
+        elif f.name == "aux_flags":
+            value = AuxFlags(**value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        args[f.name] = value
+    try:
+        return cls(**args)
+    except TypeError as e:  # a nested map with unknown keys
+        raise MessageError(f"{kind}: {e}") from None
+
+
+def raw_from_dict(d: dict[str, Any]) -> RawPacket:
+    return RawPacket(
+        seq=_need(d, "seq", int), rx_time_ns=_need(d, "rx_time_ns", int),
+        frame=_need(d, "frame", str), team=_need(d, "team", int), raw=_need(d, "raw", bytes),
+    )
+
+
+def health_from_dict(d: dict[str, Any]) -> Health:
+    names = {f.name for f in fields(Health)}
+    try:
+        h = Health(**{k: v for k, v in d.items() if k in names})
+    except TypeError as e:
+        raise MessageError(f"health: {e}") from None
+    h.teams_seen = tuple(h.teams_seen)
+    return h
+
+
+def unpack(payload: bytes) -> dict[str, Any]:
+    try:
+        d = msgpack.unpackb(payload, raw=False)
+    except Exception as e:  # msgpack raises several unrelated types
+        raise MessageError(f"not msgpack: {e}") from None
+    if not isinstance(d, dict):
+        raise MessageError("message is not a map")
+    return d
+
+
+def decode_message(payload: bytes, kind: str) -> Message:
+    """Decode a payload published under the key for ``kind`` (a frame kind, "raw" or "health")."""
+    d = unpack(payload)
+    if kind == "raw":
+        return raw_from_dict(d)
+    if kind == "health":
+        return health_from_dict(d)
+    frame = frame_from_dict(d)
+    if frame.FRAME != kind:
+        raise MessageError(f"expected a {kind} frame, got {frame.FRAME}")
+    return frame

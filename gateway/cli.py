@@ -1,0 +1,195 @@
+"""``ifi-gateway``: the command line. Every user error is one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+from ifi_client.messages import DEFAULT_BATTERY_SCALE, Frame
+
+from gateway import __version__
+from gateway.capture import CaptureError, read_chunks
+from gateway.decoder import SOURCES, Decoder, DecoderStats
+from gateway.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def _int_range(lo: int, hi: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 0)
+        except ValueError:
+            msg = f"{what} must be a whole number, not {text!r}"
+            raise argparse.ArgumentTypeError(msg) from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be {lo}-{hi}, not {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, not {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be above 0, not {text}")
+    return value
+
+
+def _faults(text: str) -> Faults:
+    try:
+        return Faults.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ifi-gateway", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"ifi-gateway {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("decode", help="decode a raw capture or a recording to JSON lines or CSV")
+    p.add_argument("file", help="raw capture (cat /dev/ttyUSB0 > file), .ifirec file or folder")
+    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl")
+    p.add_argument("--source", choices=SOURCES, default="auto")
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="jsonl: output file (default stdout); csv: file prefix, one "
+                        "OUT-<frame>.csv per frame type (default: the input's name)")
+    p.add_argument("--battery-scale", type=_positive_float, default=DEFAULT_BATTERY_SCALE,
+                   metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+
+    p = sub.add_parser("simulate", help="write a synthetic Dashboard-port stream")
+    p.add_argument("--source", choices=("rc", "oi"), default="rc")
+    p.add_argument("--team", type=_int_range(0, 4095, "team"), default=1234)
+    p.add_argument("--channel", type=_int_range(0, 63, "channel"), default=7)
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--packets", type=_int_range(1, 10**9, "packets"))
+    length.add_argument("--seconds", type=_positive_float)
+    p.add_argument("--out", metavar="FILE", help="output file (default stdout)")
+    p.add_argument("--faults", type=_faults, default=Faults(), metavar="SPEC",
+                   help="damage to add, e.g. noise=0.01,drop=0.005,flip=0.002,marker=0.002 "
+                        "or all=0.01 (rates per packet)")
+    p.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def summary(stats: DecoderStats, mode: str | None) -> str:
+    kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
+    return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
+            f"mode {mode or 'undetected'}; discarded {stats.bytes_discarded} bytes; "
+            f"resyncs {stats.resyncs}; rejected candidates {stats.candidates_rejected}; "
+            f"team changes {stats.team_changes}")
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    from gateway.output import CsvFiles, frame_json
+
+    decoder = Decoder(source=args.source, battery_scale=args.battery_scale)
+    chunks = read_chunks(args.file)
+    csv_files = None
+    out = None
+    try:
+        if args.format == "csv":
+            prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
+            csv_files = CsvFiles(prefix)
+        else:
+            out = open(args.output, "wb") if args.output else sys.stdout.buffer
+    except OSError as e:
+        raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
+    def write(items: list) -> None:
+        for item in items:
+            if isinstance(item, Frame):
+                if out is not None:
+                    out.write(frame_json(item) + b"\n")
+                else:
+                    assert csv_files is not None
+                    csv_files.write(item)
+
+    try:
+        for t, data in chunks:
+            write(decoder.receive_data(data, t) if data else decoder.reset())
+        write(decoder.end_of_stream())
+    except CaptureError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if out is not None and out is not sys.stdout.buffer:
+            out.close()
+        elif out is not None:
+            out.flush()
+        if csv_files is not None:
+            csv_files.close()
+    if not args.quiet:
+        print(summary(decoder.stats, decoder.detected), file=sys.stderr)
+        if csv_files is not None:
+            print("wrote " + (", ".join(csv_files.paths) or "no files"), file=sys.stderr)
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    sim = Simulator(source=args.source, team=args.team, channel=args.channel, seed=args.seed)
+    if args.packets is not None:
+        count = args.packets
+    else:
+        count = max(1, round((args.seconds if args.seconds is not None else 10) * PACKET_RATE_HZ))
+    if args.out is None and sys.stdout.isatty():
+        raise UsageError("refusing to write binary packets to a terminal: give --out FILE "
+                         "or redirect stdout")
+    try:
+        out = open(args.out, "wb") if args.out else sys.stdout.buffer
+    except OSError as e:
+        raise UsageError(f"cannot write {args.out}: {e.strerror}") from None
+    injector = FaultInjector(args.faults, seed=args.seed + 1) if args.faults.any else None
+    try:
+        batch = []
+        for packet in sim.packets(count):
+            batch.append(injector.apply(packet) if injector else packet)
+            if len(batch) >= 1024:
+                out.write(b"".join(batch))
+                batch.clear()
+        out.write(b"".join(batch))
+    finally:
+        if out is not sys.stdout.buffer:
+            out.close()
+        else:
+            out.flush()
+    if injector:
+        print(f"{count} packets, {injector.damaged} damaged", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command == "decode":
+            return cmd_decode(args)
+        return cmd_simulate(args)
+    except UsageError as e:
+        print(f"ifi-gateway: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:
+        # `ifi-gateway decode x | head`: the reader left; that is not an error.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""Regenerate ``schemas/vectors/*.json`` from the Python decoder.
+
+The vectors are the contract between languages: once committed, a change to them is a change
+of the wire format and must be deliberate. Run ``python tools/make_vectors.py`` and review the
+diff. The hand-checked unit tests in ``tests/test_protocol.py`` pin the decoder itself, so the
+vectors do not merely agree with whatever the code does.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
+
+from ifi_client.messages import Frame, Health, RawPacket  # noqa: E402
+
+from gateway.decoder import Decoder, Event  # noqa: E402
+from gateway.output import frame_json_dict  # noqa: E402
+from gateway.protocol import decode_packet  # noqa: E402
+from gateway.simulator import FaultInjector, Faults, Simulator  # noqa: E402
+
+OUT = ROOT / "schemas" / "vectors"
+T0 = 1_765_000_000_000_000_000  # a fixed receive time for every vector
+
+
+def packet(team: int = 1234, channel: int = 7, pn: int = 0, kind: str = "legacy",
+           body: dict[int, int] | None = None, fill: int = 0) -> bytes:
+    """A packet from scratch: ``body`` maps 0-based offsets to values."""
+    p = bytearray([fill] * 26)
+    p[0] = p[1] = 0xFF
+    bit_a, bit_c = {"legacy": (0, 0), "extended": (1, 0), "status": (1, 1), "undefined": (0, 1),
+                    "oi": (0, 0)}[kind]
+    p[7] = bit_a << 4 | team >> 8
+    p[9] = team & 0xFF
+    p[11] = bit_c << 7 | channel
+    p[13] = pn
+    for off, v in (body or {}).items():
+        p[off] = v
+    return bytes(p)
+
+
+def frame_case(name: str, raw: bytes, source: str, seq: int = 0,
+               note: str = "") -> dict[str, Any]:
+    frame = decode_packet(raw, source == "oi", seq, T0 + seq)
+    assert frame is not None, name
+    case = {"name": name, "source": source, "raw": raw.hex(), "seq": seq, "rx_time_ns": T0 + seq,
+            "message": frame_json_dict(frame), "msgpack": frame.to_msgpack().hex()}
+    if note:
+        case["note"] = note
+    return case
+
+
+def write(name: str, description: str, cases: list[dict[str, Any]]) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    doc = {"description": description, "cases": cases}
+    (OUT / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+
+def frames() -> None:
+    rc = Simulator(source="rc", team=1234, channel=7)
+    oi = Simulator(source="oi", team=1234, channel=7)
+    by_kind: dict[str, list[dict[str, Any]]] = {"legacy": [], "extended": [], "status": [],
+                                                 "oi": []}
+    for i in (0, 1, 2, 3, 4, 5, 301, 302, 303, 751, 752, 753):
+        f = decode_packet(rc.packet(i), False)
+        assert f is not None
+        by_kind[f.FRAME].append(frame_case(f"simulator-rc-{i}", rc.packet(i), "rc", i))
+    for i in (0, 1, 500, 1234):
+        by_kind["oi"].append(frame_case(f"simulator-oi-{i}", oi.packet(i), "oi", i))
+
+    lg = by_kind["legacy"]
+    lg.append(frame_case("pwm-1-to-14-distinct", packet(body={
+        2: 1, 4: 2, 6: 3, 8: 4, 10: 5, 12: 6, 14: 7, 16: 8, 18: 9, 20: 10, 21: 11, 22: 12,
+        23: 13, 24: 14}), "rc", note="PWM n holds n: pins the PWM byte order"))
+    lg.append(frame_case("pwms-at-255", packet(fill=0xFF, kind="legacy", body={
+        3: 0, 5: 0, 19: 0, 25: 0}), "rc", note="FF FF inside the data"))
+    for bit in range(8):
+        lg.append(frame_case(f"led1-bit{bit}", packet(body={19: 1 << bit}), "rc"))
+    for bit in range(3):
+        lg.append(frame_case(f"led2-bit{bit}", packet(body={3: 1 << bit}), "rc"))
+    for bit in range(8):
+        lg.append(frame_case(f"aux-bit{bit}", packet(body={25: 1 << bit}), "rc"))
+    lg.append(frame_case("team-4095-channel-63", packet(team=4095, channel=63), "rc"))
+    lg.append(frame_case("team-0-channel-0", packet(team=0, channel=0), "rc"))
+    lg.append(frame_case("moding-bits-set", packet(body={7: 0xE4, 11: 0x47}), "rc",
+                         note="CTRL_A bits 7-5 and CTRL_C bit 6 are published raw"))
+
+    ex = by_kind["extended"]
+    for n, (d1, d2, d3, d4) in {1: (0x80, 0, 0, 1), 8: (0x80, 0, 0, 0x80), 9: (0x80, 0, 1, 0),
+                                17: (0x80, 1, 0, 0), 25: (0x81, 0, 0, 0),
+                                28: (0x88, 0, 0, 0)}.items():
+        ex.append(frame_case(f"breaker-{n}-tripped", packet(kind="extended", body={
+            16: n, 8: d1, 10: d2, 12: d3, 14: d4}), "rc"))
+    ex.append(frame_case("breakers-many", packet(kind="extended", body={
+        8: 0x8F, 10: 0xFF, 12: 0x81, 14: 0x11}), "rc"))
+    ex.append(frame_case("d1-upper-bits-not-breakers", packet(kind="extended", body={8: 0x70}),
+                         "rc", note="D1 bits 4-6 are not breakers; bit 7 clear: no alarm"))
+    ex.append(frame_case("user-bytes-1-to-6-distinct", packet(kind="extended", body={
+        16: 1, 5: 2, 8: 3, 10: 4, 12: 5, 14: 6, 2: 15, 4: 16, 22: 0xC1, 23: 0xC2, 24: 0xC3}),
+        "rc", note="user byte n holds n; PWM15/16 hold 15/16; config1, user cmd, config2"))
+    ex.append(frame_case("zero-bytes-not-zero", packet(kind="extended", body={6: 4, 18: 4,
+                                                                              20: 4}), "rc",
+                         note="bytes the note calls zero can be anything; never reject"))
+
+    st = by_kind["status"]
+    for raw_v in (0, 1, 128, 200, 209, 255):
+        st.append(frame_case(f"main-battery-{raw_v}", packet(kind="status", body={
+            16: raw_v, 18: 255 - raw_v}), "rc"))
+    st.append(frame_case("error-codes", packet(kind="status", body={
+        6: 0x21, 22: 0x11, 23: 0x22, 24: 0x33, 5: 0x44}), "rc"))
+
+    o = by_kind["oi"]
+    o.append(frame_case("oi-axes-distinct", packet(kind="oi", body={
+        4: 11, 12: 12, 19: 13, 23: 14, 2: 21, 10: 22, 18: 23, 22: 24,
+        8: 31, 16: 32, 21: 33, 25: 34, 6: 41, 14: 42, 20: 43, 24: 44}), "oi",
+        note="port p axis k holds 10*p+k (x=1, y=2, wheel=3, aux=4)"))
+    for bit in range(8):
+        o.append(frame_case(f"oi-switches-a-bit{bit}", packet(kind="oi", body={3: 1 << bit}),
+                            "oi"))
+        o.append(frame_case(f"oi-switches-b-bit{bit}", packet(kind="oi", body={5: 1 << bit}),
+                            "oi"))
+    o.append(frame_case("oi-unplugged-ports", packet(kind="oi", fill=0xFF, body={
+        3: 0, 5: 0}), "oi", note="every axis 255"))
+    o.append(frame_case("oi-status-like-type-bits", packet(kind="status", fill=0x7F), "oi",
+                        note="an OI packet whose constant type bits look like Status"))
+
+    descriptions = {
+        "legacy": "RC -> OI Legacy frames: raw packet, decoded message, canonical msgpack",
+        "extended": "RC -> OI Extended frames, breaker panel cases",
+        "status": "RC -> OI Status frames, battery scale 15.64/256",
+        "oi": "OI -> RC packets (joysticks)",
+    }
+    for kind, cases in by_kind.items():
+        write(kind, descriptions[kind], cases)
+
+
+def raw_and_health() -> None:
+    rc = Simulator(source="rc")
+    cases = []
+    for i in range(3):
+        raw = rc.packet(i)
+        f = decode_packet(raw, False)
+        assert f is not None
+        msg = RawPacket(seq=i, rx_time_ns=T0 + i, frame=f.FRAME, team=f.team, raw=raw)
+        j = msg.to_dict()
+        j["raw"] = raw.hex()
+        cases.append({"name": f"raw-{f.FRAME}", "message": j, "msgpack": msg.to_msgpack().hex()})
+    write("raw", "<prefix>/<team>/raw messages", cases)
+
+    h = Health(
+        name="robot-pc-ttyUSB0", version="0.1.0", time_ns=T0, uptime_s=12.5,
+        source="/dev/ttyUSB0", source_state="open", source_error="", detected_mode="rc",
+        locked=True, team=1234, teams_seen=(1234,), bytes_read=12480, bytes_discarded=13,
+        packets={"oi": 0, "legacy": 160, "extended": 160, "status": 160, "undefined": 0},
+        rates_hz={"oi": 0.0, "legacy": 12.7, "extended": 12.7, "status": 12.75},
+        expected_rates_hz={"oi": 0.0, "legacy": 12.72, "extended": 12.72, "status": 12.72},
+        resyncs=0, candidates_rejected=0, team_changes=0, undefined_frames=0, reconnects=0,
+        published=2880, recording="",
+    )
+    h2 = Health(
+        name="lab", version="0.1.0", time_ns=T0 + 10**9, uptime_s=3.0,
+        source="/dev/ttyUSB0", source_state="reconnecting",
+        source_error="device reports readiness to read but returned no data",
+        detected_mode="", locked=False, team=-1, teams_seen=(), bytes_read=0,
+        bytes_discarded=0,
+        packets={"oi": 0, "legacy": 0, "extended": 0, "status": 0, "undefined": 0},
+        rates_hz={}, expected_rates_hz={}, resyncs=0, candidates_rejected=0, team_changes=0,
+        undefined_frames=0, reconnects=2, published=3, recording="/var/log/ifi/x.ifirec",
+    )
+    write("health", "<prefix>/gateway/<name>/health messages", [
+        {"name": "healthy-rc", "message": h.to_dict(), "msgpack": h.to_msgpack().hex()},
+        {"name": "device-lost", "message": h2.to_dict(), "msgpack": h2.to_msgpack().hex()},
+    ])
+
+
+def _outputs(items: list) -> list[dict[str, Any]]:
+    out = []
+    for item in items:
+        if isinstance(item, Frame):
+            out.append({"frame": item.FRAME, "seq": item.seq, "raw": item.raw.hex()})
+        elif type(item).__name__ == "UndefinedFrameReceived":
+            out.append({"frame": "undefined", "seq": item.seq, "raw": item.raw.hex()})
+    return out
+
+
+def _event_names(items: list) -> list[str]:
+    return [type(i).__name__ for i in items if isinstance(i, Event)
+            and type(i).__name__ != "BytesDiscarded"]
+
+
+def stream_case(name: str, chunks: list[bytes], source: str = "auto",
+                note: str = "") -> dict[str, Any]:
+    d = Decoder(source=source)
+    items: list = []
+    for c in chunks:
+        items += d.receive_data(c)
+    items += d.end_of_stream()
+    s = d.stats
+    return {
+        "name": name, "note": note, "source": source, "chunks": [c.hex() for c in chunks],
+        "frames": _outputs(items),
+        "events": _event_names(items),
+        "stats": {"bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
+                  "bytes_shared": s.bytes_shared, "packets": dict(s.packets),
+                  "resyncs": s.resyncs, "team_changes": s.team_changes},
+        "detected": d.detected or "",
+    }
+
+
+def streams() -> None:
+    rc = Simulator(source="rc")
+    oi = Simulator(source="oi")
+    r = [rc.packet(i) for i in range(12)]
+    o = [oi.packet(i) for i in range(12)]
+    cases = [
+        stream_case("clean-rc-whole", [b"".join(r)], note="one chunk"),
+        stream_case("clean-rc-split-odd", [b"".join(r)[i:i + 7] for i in range(0, 312, 7)]),
+        stream_case("clean-oi", [b"".join(o)], note="auto detects oi after 6 packets"),
+        stream_case("fixed-rc", [b"".join(r[:4])], "rc", note="fixed mode: no detection wait"),
+        stream_case("start-mid-packet", [b"".join(r)[13:]]),
+        stream_case("leading-garbage", [b"\x00\x12\xff\x34\xff\xff\x01" + b"".join(r)]),
+        stream_case("ff-trap-oi-unplugged", [b"".join(o)],
+                    note="ports 3 and 4 unplugged: FF FF at offsets 20, 24 in every packet"),
+        stream_case("ff-trap-rc-pwm", [b"".join(r)],
+                    note="PWM 11 and 12 at 255: FF FF at offset 21 in every Legacy frame"),
+        stream_case("false-marker-hides-packet",
+                    [b"\xff\xff\x01\x02" + b"".join(r)],
+                    note="a marker 4 bytes before a real packet; the real one is kept"),
+        stream_case("truncated-packet", [b"".join(r[:5]) + r[5][:17] + b"".join(r[6:])],
+                    note="packet 5 cut short; the rest recovered"),
+        stream_case("noise-burst", [b"".join(r[:6]) + bytes(range(200, 240)) + b"".join(r[6:])]),
+        stream_case("dropped-byte", [b"".join(r[:6]) + r[6][:10] + r[6][11:] + b"".join(r[7:])],
+                    note="the damaged packet is emitted shifted: nothing can tell in time"),
+        stream_case("damaged-marker", [b"".join(r[:6]) + b"\xff\xfe" + r[6][2:]
+                                       + b"".join(r[7:])]),
+        stream_case("team-change", [b"".join(r[:6]) + b"".join(
+            Simulator(source="rc", team=321).packet(i) for i in range(6, 18))],
+            note="another robot: 8 packets of proof before the keys follow"),
+        stream_case("undefined-frame-type", [b"".join(r[:6]) + packet(pn=6, kind="undefined")
+                                             + b"".join(r[7:])], "rc",
+                    note="reported in sync, not dropped, not crashed on"),
+        stream_case("pure-ff", [b"\xff" * 400], note="no frames from a line of FF"),
+        stream_case("all-zero", [bytes(400)]),
+        stream_case("partial-only", [r[0][:20]], note="nothing yet"),
+    ]
+    inj = FaultInjector(Faults(noise=0.1, drop=0.05, flip=0.05, marker=0.05), seed=7)
+    noisy = b"".join(inj.apply(rc.packet(i)) for i in range(60))
+    cases.append(stream_case("noisy-60", [noisy[i:i + 50] for i in range(0, len(noisy), 50)],
+                             note="simulator faults, seed 7"))
+    write("stream", "chunked byte streams -> the frames (seq, kind, raw) a decoder must emit, "
+          "the events (BytesDiscarded omitted) and final counters, after end_of_stream()", cases)
+
+
+def invalid() -> None:
+    good = decode_packet(Simulator().packet(0), False)
+    assert good is not None
+    d = good.to_dict()
+
+    def variant(**changes: Any) -> str:
+        v = dict(d)
+        for k, val in changes.items():
+            if val is None:
+                v.pop(k)
+            else:
+                v[k] = val
+        return msgpack.packb(v, use_bin_type=True).hex()
+
+    cases = [
+        {"name": "not-msgpack", "kind": "status", "msgpack": "c1"},
+        {"name": "truncated-map", "kind": "status", "msgpack": good.to_msgpack()[:-5].hex()},
+        {"name": "not-a-map", "kind": "status", "msgpack": msgpack.packb([1, 2, 3]).hex()},
+        {"name": "missing-team", "kind": "status", "msgpack": variant(team=None)},
+        {"name": "team-is-a-string", "kind": "status", "msgpack": variant(team="1234")},
+        {"name": "unknown-frame-kind", "kind": "status", "msgpack": variant(frame="bogus")},
+        {"name": "kind-mismatch", "kind": "legacy", "msgpack": good.to_msgpack().hex(),
+         "note": "a status frame where a legacy one was expected"},
+        {"name": "leds-missing-key", "kind": "status",
+         "msgpack": variant(leds={k: v for k, v in d["leds"].items() if k != "switch3"})},
+    ]
+    write("invalid", "payloads every client must reject with an error naming the problem",
+          cases)
+
+
+def main() -> None:
+    frames()
+    raw_and_health()
+    streams()
+    invalid()
+    print(f"wrote {len(list(OUT.glob('*.json')))} vector files to {OUT}")
+
+
+if __name__ == "__main__":
+    main()

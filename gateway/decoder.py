@@ -385,16 +385,19 @@ class Decoder:
     def _team_at(self, q: int) -> int:
         return (self._buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | self._buf[q + CTRL_B_OFFSET]
 
-    def _score(self, p: int, count: int) -> tuple[int, int, bool]:
-        """Longer valid run first; then packet numbers stepping by exactly 1; then a team that
-        is not 4095, the value a phase made of FF bytes reads."""
+    def _score(self, p: int, count: int) -> tuple[int, int, int, bool]:
+        """Longer valid run first; then packet numbers stepping by exactly 1; then, in an RC
+        stream, frame types that rotate; then a team that is not 4095, the value a phase made
+        of FF bytes reads."""
         buf = self._buf
+        starts = range(p, p + count * PACKET_SIZE, PACKET_SIZE)
         ones = sum(
-            1 for i in range(1, count)
-            if (buf[p + i * PACKET_SIZE + PACKET_NUMBER_OFFSET]
-                - buf[p + (i - 1) * PACKET_SIZE + PACKET_NUMBER_OFFSET]) & 0xFF == 1
+            1 for q in starts[1:]
+            if (buf[q + PACKET_NUMBER_OFFSET] - buf[q - PACKET_SIZE + PACKET_NUMBER_OFFSET])
+            & 0xFF == 1
         )
-        return count, ones, self._team_at(p) != 0xFFF
+        kinds = len({frame_type(buf, q) for q in starts}) if self.detected == "rc" else 0
+        return count, ones, kinds, self._team_at(p) != 0xFFF
 
     def _resolve(self, p: int) -> tuple[int, int] | None:
         """``p`` starts a valid chain; pick between it and any rival phase that starts within
@@ -404,6 +407,9 @@ class Decoder:
         end = p + RIVAL_WINDOW
         q = buf.find(SYNC, p + 1, end + 1)
         while 0 <= q < end:
+            if (q - p) % PACKET_SIZE == 0:  # p's own next packet, not a rival phase
+                q = buf.find(SYNC, q + 1, end + 1)
+                continue
             chain = self._chain(q, LOCK_PACKETS)
             if chain is _NEED_MORE:
                 return _NEED_MORE
@@ -412,7 +418,7 @@ class Decoder:
             q = buf.find(SYNC, q + 1, end + 1)
         if not rivals:
             return p, LOCK_PACKETS
-        finished: list[tuple[tuple[int, int, bool], int]] = []
+        finished: list[tuple[tuple[int, int, int, bool], int]] = []
         still_open: list[tuple[int, int]] = []
         for cand in [p, *rivals]:
             count = self._valid_run(cand, RESOLVE_PACKETS)
@@ -427,7 +433,7 @@ class Decoder:
                 count, start = still_open[0]
                 return start, count
             return _NEED_MORE
-        (count, _, _), start = max(finished, key=lambda f: (f[0], -f[1]))
+        (count, *_), start = max(finished, key=lambda f: (f[0], -f[1]))
         return start, count
 
     def _lock(self, start: int, count: int, events: list) -> None:

@@ -10,7 +10,7 @@ immutable named tuples shared from lookup tables.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, get_type_hints
 
 import msgpack
 
@@ -325,6 +325,12 @@ class Health:
 
 Message = Frame | RawPacket | Health
 
+_FRAME_HINTS = {
+    cls: {f.name: get_type_hints(cls)[f.name] for f in fields(cls)}
+    for cls in FRAME_CLASSES.values()
+}
+_NESTED_HINTS = {cls: get_type_hints(cls) for cls in (JoystickPort, Leds, AuxFlags)}
+
 
 def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
     try:
@@ -336,30 +342,38 @@ def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
     return value
 
 
+def _check(kind: str, name: str, value: Any, expected: Any) -> Any:
+    """``value`` converted to the field's Python type, or MessageError naming the field."""
+    if expected is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if expected is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if expected in (bool, bytes, str) and isinstance(value, expected):
+        return value
+    if isinstance(expected, type) and issubclass(expected, tuple) and hasattr(expected, "_fields"):
+        if isinstance(value, dict) and set(value) == set(expected._fields):
+            hints = _NESTED_HINTS[expected]
+            return expected(**{k: _check(kind, f"{name}.{k}", value[k], hints[k])
+                               for k in expected._fields})
+    elif getattr(expected, "__origin__", None) is tuple and isinstance(value, (list, tuple)):
+        item = expected.__args__[0]
+        return tuple(_check(kind, f"{name}[{i}]", v, item) for i, v in enumerate(value))
+    raise MessageError(f"{kind}: field {name!r} is not a valid value: {value!r}")
+
+
 def frame_from_dict(d: dict[str, Any]) -> Frame:
-    """Rebuild a typed frame from its wire map (the inverse of ``Frame.to_dict``)."""
+    """Rebuild a typed frame from its wire map (the inverse of ``Frame.to_dict``); raises
+    MessageError naming the first missing or ill-typed field."""
     kind = d.get("frame")
     cls = FRAME_CLASSES.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise MessageError(f"unknown frame kind {kind!r}")
     args: dict[str, Any] = {}
-    for f in fields(cls):
-        value = d.get(f.name)
-        if value is None:
-            raise MessageError(f"{kind}: missing field {f.name!r}")
-        if f.name == "ports":
-            value = tuple(JoystickPort(**p) for p in value)
-        elif f.name == "leds":
-            value = Leds(**value)
-        elif f.name == "aux_flags":
-            value = AuxFlags(**value)
-        elif isinstance(value, list):
-            value = tuple(value)
-        args[f.name] = value
-    try:
-        return cls(**args)
-    except TypeError as e:  # a nested map with unknown keys
-        raise MessageError(f"{kind}: {e}") from None
+    for name, expected in _FRAME_HINTS[cls].items():
+        if name not in d:
+            raise MessageError(f"{kind}: missing field {name!r}")
+        args[name] = _check(kind, name, d[name], expected)
+    return cls(**args)
 
 
 def raw_from_dict(d: dict[str, Any]) -> RawPacket:

@@ -1,0 +1,47 @@
+"""Shared helpers: the vector folder (a missing one fails the run) and chunked feeding."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCHEMAS = ROOT / "schemas"
+VECTORS = SCHEMAS / "vectors"
+VECTOR_FILES = ("oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid")
+
+# Tests run against the checkout even when the package is installed elsewhere.
+for p in (str(ROOT), str(ROOT / "clients" / "python")):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+
+def load_vectors(name: str) -> list[dict[str, Any]]:
+    path = VECTORS / f"{name}.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"vector file missing: {path}")
+    return json.loads(path.read_text())["cases"]
+
+
+def vector_params(name: str) -> list[Any]:
+    """Parametrize over a vector file; a missing file makes collection fail, not skip."""
+    return [pytest.param(c, id=c["name"]) for c in load_vectors(name)]
+
+
+def feed(decoder: Any, data: bytes, chunk: int) -> list:
+    out: list = []
+    for i in range(0, len(data), chunk):
+        out += decoder.receive_data(data[i:i + chunk])
+    return out
+
+
+def chunk_sizes(data: bytes) -> Iterable[int]:
+    """Every chunk size from 1 to 60, then a few larger, then the whole input."""
+    yield from range(1, 61)
+    yield from (97, 255, 1024)
+    yield len(data)

@@ -1,0 +1,331 @@
+"""The sans-IO decoder: chunking, the named resync traps, auto-detection, accounting, bounds."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from conftest import chunk_sizes, feed
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from ifi_client.messages import Frame
+
+from gateway.decoder import (
+    Decoder,
+    SourceDetected,
+    SyncAcquired,
+    SyncLost,
+    TeamChanged,
+    UndefinedFrameReceived,
+)
+from gateway.simulator import Simulator
+
+RC = Simulator(source="rc", team=1234)
+OI = Simulator(source="oi", team=1234)
+
+
+def frames_of(items: list) -> list[bytes]:
+    return [i.raw for i in items if isinstance(i, Frame)]
+
+
+def decode_all(data: bytes, chunk: int | None = None, source: str = "auto") -> list[bytes]:
+    d = Decoder(source=source)
+    items = feed(d, data, chunk or max(1, len(data)))
+    items += d.end_of_stream()
+    return frames_of(items)
+
+
+def check_accounting(d: Decoder) -> None:
+    s = d.stats
+    assert s.bytes_in == 26 * s.packets_total + s.bytes_discarded - s.bytes_shared + d.pending
+
+
+@pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
+def test_every_chunk_size_gives_the_same_frames(sim: Simulator) -> None:
+    packets = [sim.packet(i) for i in range(40)]
+    data = b"".join(packets)
+    for size in chunk_sizes(data):
+        assert decode_all(data, size) == packets, f"chunk size {size}"
+
+
+@pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
+def test_frames_emitted_on_the_26th_byte_once_locked(sim: Simulator) -> None:
+    d = Decoder(source=sim.source)
+    feed(d, sim.stream(10), 26)
+    assert d.locked
+    nxt = sim.packet(10)
+    assert frames_of(d.receive_data(nxt[:25])) == []
+    assert frames_of(d.receive_data(nxt[25:])) == [nxt]
+
+
+def test_seq_and_rx_time_stamped() -> None:
+    d = Decoder(source="rc")
+    out = []
+    for i in range(8):
+        out += d.receive_data(RC.packet(i), rx_time_ns=1000 + i)
+    frames = [f for f in out if isinstance(f, Frame)]
+    assert [f.seq for f in frames] == list(range(8))
+    # The first three were proven together as the chain arrived; each keeps its own read time.
+    assert [f.rx_time_ns for f in frames] == [1000 + i for i in range(8)]
+
+
+# -- the named resync traps --------------------------------------------------------------------
+
+
+def test_start_mid_packet() -> None:
+    data = RC.stream(30)
+    for cut in range(1, 26):
+        assert decode_all(data[cut:]) == [RC.packet(i) for i in range(1, 30)], cut
+
+
+def test_leading_garbage_with_markers() -> None:
+    garbage = bytes([0xFF, 0xFF, 0x12, 0xFF, 0xFF, 0xFF, 0x00, 0xFF])
+    assert decode_all(garbage + RC.stream(20)) == [RC.packet(i) for i in range(20)]
+
+
+def test_oi_unplugged_ports_put_ff_ff_in_every_packet() -> None:
+    packets = [OI.packet(i) for i in range(60)]
+    assert all(p[20:22] == b"\xff\xff" and p[24:26] == b"\xff\xff" for p in packets)
+    data = b"".join(packets)
+    for cut in range(26):
+        assert decode_all(data[cut:]) == packets[1 if cut else 0:], cut
+
+
+def test_every_packet_with_ff_ff_at_the_same_offset_in_every_frame() -> None:
+    # A stream whose packets all carry FF FF at offsets 4-5 and whose other bytes are constant:
+    # only the packet number tells the phases apart.
+    packets = []
+    for i in range(40):
+        p = bytearray(RC.packet(i))
+        p[4] = p[5] = 0xFF
+        packets.append(bytes(p))
+    data = b"".join(packets)
+    for cut in range(26):
+        assert decode_all(data[cut:]) == packets[1 if cut else 0:], cut
+
+
+def _trap_phase_one(sim: Simulator, step: int) -> list[bytes]:
+    """Packets with a perfect false phase one byte in: byte offset 2 is FF (so offsets 1-2
+    read FF FF), the false CTRL bytes (offsets 8, 10, 12) are constant and the false packet
+    number (offset 14) counts up by ``step``."""
+    packets = []
+    for i in range(60):
+        p = bytearray(sim.packet(i))
+        p[2] = 0xFF
+        p[8], p[10], p[12] = 0x03, 0x21, 0x05
+        p[14] = (step * i + 50) & 0xFF
+        packets.append(bytes(p))
+    return packets
+
+
+@pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
+def test_false_phase_counting_by_two_loses_to_the_true_one(sim: Simulator) -> None:
+    packets = _trap_phase_one(sim, 2)
+    data = b"".join(packets)
+    for cut in (0, 1, 2, 3, 10, 25):
+        assert decode_all(data[cut:], source=sim.source) == packets[1 if cut else 0:], cut
+
+
+def test_rc_false_phase_counting_by_one_loses_to_the_rotating_frame_types() -> None:
+    packets = _trap_phase_one(RC, 1)
+    data = b"".join(packets)
+    for cut in (0, 1, 2, 3, 10, 25):
+        assert decode_all(data[cut:], source="rc") == packets[1 if cut else 0:], cut
+
+
+def test_false_marker_hiding_a_real_packet() -> None:
+    # A marker two bytes before the real one: the candidate fails and the real packet is kept.
+    data = b"\x00\xff\xff\x07" + RC.stream(12)
+    assert decode_all(data) == [RC.packet(i) for i in range(12)]
+
+
+def test_truncated_packet_loses_only_itself() -> None:
+    # Cut before the team byte: the checks see it and nothing false comes out.
+    packets = [RC.packet(i) for i in range(30)]
+    data = b"".join(packets[:10]) + packets[10][:8] + b"".join(packets[11:])
+    assert decode_all(data) == packets[:10] + packets[11:]
+
+
+def test_packet_truncated_late_costs_one_merged_frame_and_nothing_else() -> None:
+    # Cut after the packet number: in lock, the 26 bytes pass every check the line allows
+    # before the next marker is due, so one merged frame is emitted (it cannot be recalled
+    # without delaying every frame); every intact packet is still recovered, once.
+    packets = [RC.packet(i) for i in range(30)]
+    data = b"".join(packets[:10]) + packets[10][:15] + b"".join(packets[11:])
+    got = decode_all(data)
+    assert [g for g in got if g in packets] == packets[:10] + packets[11:]
+    assert len(got) == 30
+
+
+def test_damaged_marker_loses_only_that_packet() -> None:
+    packets = [RC.packet(i) for i in range(30)]
+    bad = b"\xff\x7f" + packets[10][2:]
+    data = b"".join(packets[:10]) + bad + b"".join(packets[11:])
+    assert decode_all(data) == packets[:10] + packets[11:]
+
+
+def test_noise_burst_between_packets() -> None:
+    packets = [OI.packet(i) for i in range(30)]
+    rng = random.Random(1)
+    noise = bytes(0xFF if rng.random() < 0.5 else rng.randrange(256) for _ in range(45))
+    data = b"".join(packets[:10]) + noise + b"".join(packets[10:])
+    assert decode_all(data) == packets
+
+
+def test_packets_stranded_between_two_bursts_are_recovered() -> None:
+    # Two intact packets between bursts can't form a chain of three on their own.
+    packets = [OI.packet(i) for i in range(30)]
+    data = (b"".join(packets[:10]) + b"\x01\xff\x02" + packets[10] + packets[11]
+            + b"\xff\x03" + b"".join(packets[12:]))
+    assert decode_all(data) == packets
+
+
+def test_dropped_byte_then_next_packet_recovered() -> None:
+    packets = [RC.packet(i) for i in range(30)]
+    # Lose the last byte of packet 10: packet 11 then starts inside what looked like packet 10.
+    data = b"".join(packets[:10]) + packets[10][:25] + b"".join(packets[11:])
+    got = decode_all(data)
+    assert packets[:10] == got[:10]
+    assert got[-19:] == packets[11:]
+    assert set(got) - set(packets) <= {packets[10][:25] + b"\xff"}
+
+
+def test_team_change_followed_after_proof() -> None:
+    other = Simulator(source="rc", team=321)
+    data = RC.stream(10) + b"".join(other.packet(i) for i in range(10, 30))
+    d = Decoder()
+    items = feed(d, data, 13) + d.end_of_stream()
+    changes = [e for e in items if isinstance(e, TeamChanged)]
+    assert changes == [TeamChanged(1234, 321)]
+    assert len(frames_of(items)) == 30
+    assert d.stats.team_changes == 1
+
+
+def test_undefined_frame_type_reported_in_sync() -> None:
+    p = bytearray(RC.packet(10))
+    p[7] &= ~0x10
+    p[11] |= 0x80
+    packets = [RC.packet(i) for i in range(20)]
+    data = b"".join(packets[:10]) + bytes(p) + b"".join(packets[11:])
+    d = Decoder()
+    items = feed(d, data, 26)
+    undefined = [e for e in items if isinstance(e, UndefinedFrameReceived)]
+    assert [u.raw for u in undefined] == [bytes(p)]
+    assert undefined[0].seq == 10
+    assert frames_of(items) == packets[:10] + packets[11:]
+    assert d.stats.packets["undefined"] == 1
+
+
+def test_no_frames_from_ff_heavy_noise() -> None:
+    rng = random.Random(42)
+    for p_ff in (0.3, 0.5, 0.8, 1.0):
+        noise = bytes(0xFF if rng.random() < p_ff else rng.randrange(256) for _ in range(50_000))
+        assert len(decode_all(noise)) <= 3, p_ff
+
+
+def test_no_frames_from_repeating_ff_patterns() -> None:
+    for pattern in (b"\xff", b"\xff\xff\x00", b"\xff\xff" + bytes(24), b"\xff" * 25 + b"\x00"):
+        assert decode_all(pattern * 2000) == [], pattern
+
+
+# -- auto detection ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
+def test_auto_detects_and_keeps_the_packets_it_watched(sim: Simulator) -> None:
+    d = Decoder()
+    items = feed(d, sim.stream(20), 5)
+    assert d.detected == sim.source
+    assert [e for e in items if isinstance(e, SourceDetected)] == [SourceDetected(sim.source)]
+    frames = [i for i in items if isinstance(i, Frame)]
+    assert [f.raw for f in frames] == [sim.packet(i) for i in range(20)]
+    assert {f.FRAME for f in frames} == ({"oi"} if sim.source == "oi" else
+                                         {"legacy", "extended", "status"})
+
+
+def test_oi_stream_whose_type_bits_look_like_status() -> None:
+    packets = []
+    for i in range(20):
+        p = bytearray(OI.packet(i))
+        p[7] |= 0x10
+        p[11] |= 0x80
+        packets.append(bytes(p))
+    d = Decoder()
+    items = feed(d, b"".join(packets), 26)
+    assert d.detected == "oi"
+    assert frames_of(items) == packets
+
+
+def test_fixed_mode_rc_decodes_without_waiting() -> None:
+    d = Decoder(source="rc")
+    items = feed(d, RC.stream(3), 26)
+    assert len(frames_of(items)) == 3
+
+
+def test_end_of_stream_releases_a_short_capture() -> None:
+    assert decode_all(RC.stream(4)) == [RC.packet(i) for i in range(4)]
+    assert decode_all(OI.stream(4)) == [OI.packet(i) for i in range(4)]
+
+
+# -- accounting, events, bounds ----------------------------------------------------------------
+
+
+def test_events_tell_the_story() -> None:
+    packets = [RC.packet(i) for i in range(30)]
+    data = b"junk" + b"".join(packets[:10]) + bytes(30) + b"".join(packets[10:])
+    d = Decoder()
+    items = feed(d, data, 7)
+    kinds = [type(i).__name__ for i in items if not isinstance(i, Frame)]
+    assert kinds[:3] == ["SyncAcquired", "BytesDiscarded", "SourceDetected"]
+    assert "SyncLost" in kinds
+    assert kinds.count("SyncAcquired") == 2
+    assert any(isinstance(i, SyncLost) and i.reason == "sync marker" for i in items)
+    assert isinstance(items[0], SyncAcquired)
+    assert d.stats.bytes_discarded == 34
+    assert d.stats.resyncs == 1
+    check_accounting(d)
+
+
+def test_reset_drops_the_partial_packet_and_keeps_seq() -> None:
+    d = Decoder(source="rc")
+    feed(d, RC.stream(5), 26)
+    d.receive_data(RC.packet(5)[:12])
+    d.reset()
+    out = frames_of(feed(d, b"".join(RC.packet(i) for i in range(6, 12)), 26))
+    assert out == [RC.packet(i) for i in range(6, 12)]
+    assert d.next_seq == 11
+    check_accounting(d)
+
+
+def test_memory_stays_bounded() -> None:
+    d = Decoder()
+    rng = random.Random(3)
+    for _ in range(400):
+        d.receive_data(bytes(0xFF if rng.random() < 0.6 else rng.randrange(256)
+                             for _ in range(rng.randrange(1, 300))))
+        assert len(d._buf) < 600
+        assert len(d._chunk_ends) < 600
+    for i in range(400):
+        d.receive_data(RC.packet(i)[:9])
+        d.receive_data(RC.packet(i)[9:])
+        assert len(d._buf) < 600
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(
+    st.binary(max_size=80),
+    st.lists(st.sampled_from([0xFF, 0xFF, 0x00, 0x10, 0x80, 0xD2, 0x04]),
+             max_size=80).map(bytes),
+    st.integers(0, 60).map(lambda i: RC.packet(i)),
+    st.integers(0, 60).map(lambda i: OI.packet(i)[: 5 + i % 22]),
+), max_size=30), st.sampled_from(["auto", "rc", "oi"]))
+def test_any_bytes_no_exception_and_every_byte_accounted(chunks: list[bytes],
+                                                         source: str) -> None:
+    d = Decoder(source=source)
+    for c in chunks:
+        d.receive_data(c)
+        check_accounting(d)
+    d.end_of_stream()
+    check_accounting(d)
+    assert d.pending == 0
+    assert d.stats.bytes_in == sum(map(len, chunks))

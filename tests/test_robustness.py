@@ -1,0 +1,63 @@
+"""Scored runs on damaged streams: what the decoder recovers against what was sent."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+from ifi_client.messages import Frame
+
+from gateway.decoder import Decoder
+from gateway.simulator import FaultInjector, Faults, Simulator
+
+PACKETS = 12_000  # ~5 minutes of telemetry
+
+
+@functools.cache
+def sent_packets(source: str, seed: int) -> tuple[bytes, ...]:
+    sim = Simulator(source=source, seed=seed)
+    return tuple(sim.packet(i) for i in range(PACKETS))
+
+
+def score(source: str, faults: Faults, seed: int) -> tuple[float, int, int, int]:
+    sent = sent_packets(source, seed)
+    inj = FaultInjector(faults, seed=seed)
+    stream = b"".join(inj.apply(p) for p in sent)
+    d = Decoder()
+    out: list = []
+    for i in range(0, len(stream), 4096):
+        out += d.receive_data(stream[i:i + 4096])
+    out += d.end_of_stream()
+    got = [f.raw for f in out if isinstance(f, Frame)]
+    intact = set(inj.intact)
+    recall = len(intact & set(got)) / len(intact)
+    sent_set = set(sent)
+    false = sum(1 for g in got if g not in sent_set)
+    dups = len(got) - len(set(got))
+    return recall, false, dups, inj.damaged
+
+
+@pytest.mark.parametrize("source", ["rc", "oi"])
+@pytest.mark.parametrize("faults", [
+    Faults(noise=0.01), Faults(drop=0.005), Faults(marker=0.005), Faults(flip=0.005),
+    Faults(noise=0.003, drop=0.002, flip=0.002, marker=0.002),
+], ids=["noise", "drop", "marker", "flip", "mixed"])
+def test_recovers_intact_packets_and_invents_nothing(source: str, faults: Faults) -> None:
+    recall, false, dups, damaged = score(source, faults, seed=11)
+    assert recall >= 0.999
+    assert dups == 0
+    # A frame that matches nothing sent can only come from a damaged packet read in lock.
+    assert false <= damaged
+
+
+def test_heavy_damage_still_never_duplicates() -> None:
+    recall, false, dups, damaged = score("oi", Faults(noise=0.03, drop=0.03, flip=0.03,
+                                                      marker=0.03), seed=5)
+    assert dups == 0
+    assert recall >= 0.99
+    assert false <= damaged
+
+
+def test_clean_stream_is_perfect() -> None:
+    recall, false, dups, damaged = score("rc", Faults(), seed=3)
+    assert (recall, false, dups, damaged) == (1.0, 0, 0, 0)

@@ -1,0 +1,151 @@
+"""The shared vectors in schemas/: checked against their own schema, the message schemas, and
+the Python decoder and codec. The Rust crate's tests read the same files."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import msgpack
+import pytest
+from conftest import SCHEMAS, VECTOR_FILES, VECTORS, chunk_sizes, feed, load_vectors, vector_params
+from ifi_client.messages import Frame, MessageError, decode_message, unpack
+from jsonschema import Draft202012Validator
+from referencing import Registry, Resource
+
+from gateway.decoder import Decoder, Event, UndefinedFrameReceived
+from gateway.output import frame_json_dict
+from gateway.protocol import decode_packet
+
+MESSAGE_KINDS = ("oi", "legacy", "extended", "status", "raw", "health")
+
+
+def _registry() -> Registry:
+    resources = []
+    for path in sorted((SCHEMAS / "messages").glob("*.json")):
+        schema = json.loads(path.read_text())
+        resources.append((schema["$id"], Resource.from_contents(schema)))
+    return Registry().with_resources(resources)
+
+
+REGISTRY = _registry()
+
+
+def validator(kind: str) -> Draft202012Validator:
+    schema = json.loads((SCHEMAS / "messages" / f"{kind}.json").read_text())
+    return Draft202012Validator(schema, registry=REGISTRY)
+
+
+def test_vector_folder_has_every_file() -> None:
+    assert VECTORS.is_dir(), f"missing vector folder {VECTORS}"
+    for name in VECTOR_FILES:
+        assert (VECTORS / f"{name}.json").is_file(), name
+
+
+@pytest.mark.parametrize("name", VECTOR_FILES)
+def test_vector_file_matches_its_schema(name: str) -> None:
+    schema = json.loads((SCHEMAS / "vectors.schema.json").read_text())
+    Draft202012Validator.check_schema(schema)
+    doc = json.loads((VECTORS / f"{name}.json").read_text())
+    errors = sorted(Draft202012Validator(schema).iter_errors(doc), key=str)
+    assert not errors, errors[0].message
+    names = [c["name"] for c in doc["cases"]]
+    assert len(names) == len(set(names)), "case names must be unique"
+
+
+@pytest.mark.parametrize("kind", MESSAGE_KINDS)
+def test_message_schemas_are_valid_schemas(kind: str) -> None:
+    Draft202012Validator.check_schema(json.loads((SCHEMAS / "messages" / f"{kind}.json")
+                                                 .read_text()))
+
+
+def _frame_cases() -> list[Any]:
+    return [p for kind in ("oi", "legacy", "extended", "status") for p in vector_params(kind)]
+
+
+@pytest.mark.parametrize("case", _frame_cases())
+def test_frame_vector(case: dict[str, Any]) -> None:
+    raw = bytes.fromhex(case["raw"])
+    frame = decode_packet(raw, case["source"] == "oi", case["seq"], case["rx_time_ns"])
+    assert frame is not None
+    assert frame_json_dict(frame) == case["message"]
+    assert frame.to_msgpack().hex() == case["msgpack"]
+    assert decode_message(bytes.fromhex(case["msgpack"]), frame.FRAME) == frame
+    errors = list(validator(frame.FRAME).iter_errors(case["message"]))
+    assert not errors, errors[0].message
+
+
+@pytest.mark.parametrize("case", vector_params("raw") + vector_params("health"))
+def test_message_vector(case: dict[str, Any]) -> None:
+    payload = bytes.fromhex(case["msgpack"])
+    kind = "raw" if "raw" in case["message"] else "health"
+    msg = decode_message(payload, kind)
+    expected = dict(case["message"])
+    if kind == "raw":
+        expected["raw"] = bytes.fromhex(expected["raw"])
+    assert unpack(payload) == expected
+    assert msg.to_msgpack() == payload
+    errors = list(validator(kind).iter_errors(case["message"]))
+    assert not errors, errors[0].message
+
+
+def _outputs(items: list) -> list[dict[str, Any]]:
+    out = []
+    for i in items:
+        if isinstance(i, Frame):
+            out.append({"frame": i.FRAME, "seq": i.seq, "raw": i.raw.hex()})
+        elif isinstance(i, UndefinedFrameReceived):
+            out.append({"frame": "undefined", "seq": i.seq, "raw": i.raw.hex()})
+    return out
+
+
+@pytest.mark.parametrize("case", vector_params("stream"))
+def test_stream_vector(case: dict[str, Any]) -> None:
+    chunks = [bytes.fromhex(c) for c in case["chunks"]]
+    d = Decoder(source=case["source"])
+    items: list = []
+    for c in chunks:
+        items += d.receive_data(c)
+    items += d.end_of_stream()
+    assert _outputs(items) == case["frames"]
+    names = [type(i).__name__ for i in items if isinstance(i, Event)
+             and type(i).__name__ != "BytesDiscarded"]
+    assert names == case["events"]
+    s = d.stats
+    assert {"bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
+            "bytes_shared": s.bytes_shared, "packets": s.packets, "resyncs": s.resyncs,
+            "team_changes": s.team_changes} == case["stats"]
+    assert (d.detected or "") == case["detected"]
+
+
+@pytest.mark.parametrize("case", vector_params("stream"))
+def test_stream_vector_at_every_chunk_size(case: dict[str, Any]) -> None:
+    data = b"".join(bytes.fromhex(c) for c in case["chunks"])
+    for size in chunk_sizes(data):
+        d = Decoder(source=case["source"])
+        items = feed(d, data, max(size, 1)) + d.end_of_stream()
+        assert _outputs(items) == case["frames"], f"chunk size {size}"
+
+
+@pytest.mark.parametrize("case", vector_params("invalid"))
+def test_invalid_payload_rejected(case: dict[str, Any]) -> None:
+    with pytest.raises(MessageError) as e:
+        decode_message(bytes.fromhex(case["msgpack"]), case["kind"])
+    assert str(e.value)
+
+
+def test_missing_vector_file_fails_loudly(tmp_path: Any, monkeypatch: Any) -> None:
+    import conftest
+
+    monkeypatch.setattr(conftest, "VECTORS", tmp_path / "nope")
+    with pytest.raises(FileNotFoundError):
+        conftest.load_vectors("legacy")
+
+
+def test_msgpack_is_maps_with_string_keys() -> None:
+    case = load_vectors("status")[0]
+    payload = bytes.fromhex(case["msgpack"])
+    assert payload[0] & 0xF0 == 0x80 or payload[0] == 0xDE  # fixmap or map16
+    d = msgpack.unpackb(payload, raw=False)
+    assert all(isinstance(k, str) for k in d)
+    assert isinstance(d["raw"], bytes) and len(d["raw"]) == 26

@@ -86,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="damage to add, e.g. noise=0.01,drop=0.005,flip=0.002,marker=0.002 "
                         "or all=0.01 (rates per packet)")
     p.add_argument("--seed", type=int, default=0)
+
+    from gateway.serve import add_serve_parser
+
+    add_serve_parser(sub)
     return parser
 
 
@@ -179,7 +183,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         if args.command == "decode":
             return cmd_decode(args)
-        return cmd_simulate(args)
+        if args.command == "simulate":
+            return cmd_simulate(args)
+        from gateway.serve import cmd_serve
+
+        return cmd_serve(args)
     except UsageError as e:
         print(f"ifi-gateway: error: {e}", file=sys.stderr)
         return EXIT_USAGE

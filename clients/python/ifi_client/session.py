@@ -1,0 +1,88 @@
+"""Zenoh session options shared by the gateway, the client library and the tools.
+
+Every tool takes the same options: ``--mode peer|client|router``, ``--connect EP`` and
+``--listen EP`` (repeatable), ``--no-multicast`` and ``--zenoh-config FILE`` for everything else
+(TLS, user/password, access control). Options given on the command line override the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+class SessionConfigError(ValueError):
+    """Bad session options or a broken config file; the text is one line for the user."""
+
+
+def _one_line(text: str) -> str:
+    first = " ".join(text.split())
+    return first.split(" at /")[0][:300]
+
+
+@dataclass
+class SessionOptions:
+    mode: str | None = None  # None: the config file's, else "peer"
+    connect: Sequence[str] = field(default_factory=list)
+    listen: Sequence[str] = field(default_factory=list)
+    multicast: bool | None = None  # None: the config file's, else Zenoh's default (on)
+    config_file: str | None = None
+    timestamping: bool = False
+
+    def to_config(self) -> zenoh.Config:
+        """Build the Zenoh config, raising SessionConfigError with a one-line reason."""
+        if self.mode is not None and self.mode not in MODES:
+            raise SessionConfigError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        try:
+            if self.config_file:
+                conf = zenoh.Config.from_file(self.config_file)
+            else:
+                conf = zenoh.Config()
+        except zenoh.ZError as e:
+            raise SessionConfigError(
+                f"cannot use Zenoh config {self.config_file}: {_one_line(str(e))}") from None
+        try:
+            if self.mode is not None or not self.config_file:
+                conf.insert_json5("mode", json.dumps(self.mode or "peer"))
+            if self.connect:
+                conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+            if self.listen:
+                conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+            if self.multicast is not None:
+                conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+            if self.timestamping:
+                conf.insert_json5("timestamping/enabled", "true")
+        except zenoh.ZError as e:
+            raise SessionConfigError(f"bad session option: {_one_line(str(e))}") from None
+        return conf
+
+    @property
+    def effective_mode(self) -> str:
+        return self.mode or "peer"
+
+
+def add_session_arguments(parser: argparse.ArgumentParser) -> None:
+    """The session options every ifi tool accepts."""
+    g = parser.add_argument_group("Zenoh session")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help="peer (default), client (through a router) or router")
+    g.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=[], metavar="EP",
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--no-multicast", dest="multicast", action="store_false", default=None,
+                   help="turn off multicast scouting (find peers only through --connect)")
+    g.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh config file (JSON5/YAML) for TLS, auth, access control")
+
+
+def options_from_args(args: argparse.Namespace, timestamping: bool = False) -> SessionOptions:
+    return SessionOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+                          multicast=args.multicast, config_file=args.zenoh_config,
+                          timestamping=timestamping)

@@ -1,0 +1,167 @@
+"""Publishing decoded packets over Zenoh.
+
+Key expressions: ``<prefix>/<team>/<frame>`` for each frame kind, ``<prefix>/<team>/raw`` for
+every accepted packet, ``<prefix>/gateway/<name>/health`` once a second, and a liveliness token
+``<prefix>/gateway/<name>`` while the gateway runs.
+
+Every key has its own zenoh-ext AdvancedPublisher with a one-sample cache and publisher
+detection, so a subscriber that asks for history gets the latest value of every key the moment
+it joins. Congestion control is *drop*: a slow or stuck subscriber loses samples instead of
+stalling the gateway, and everyone else is unaffected. Frames go out express (no batching) at
+interactive priority, because they are on the live latency path. A queryable answers
+``latest()`` queries from the same last values.
+
+The session may not be open yet (a client whose router is down retries by itself in the
+background); until it is, the last value of each key is kept and published as soon as it opens.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import zenoh
+import zenoh.ext
+from ifi_client.messages import MSGPACK_ENCODING
+from ifi_client.session import SessionOptions
+
+log = logging.getLogger("ifi-gateway")
+
+RETRY_MAX_S = 1.0
+
+
+class PublisherError(Exception):
+    """The session cannot be opened as configured; one line for the user."""
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split()).split(" at /")[0][:300]
+
+
+class Publisher:
+    def __init__(self, options: SessionOptions, prefix: str, name: str,
+                 stop: threading.Event) -> None:
+        self.options = options
+        self.prefix = prefix
+        self.name = name
+        self._stop = stop
+        self._config = options.to_config()
+        self.session: zenoh.Session | None = None
+        self._pubs: dict[str, Any] = {}
+        self._latest: dict[str, bytes] = {}
+        self._lock = threading.Lock()  # declarations come from the reader and health threads
+        self._token: Any = None
+        self._queryable: Any = None
+        self._opener: threading.Thread | None = None
+        self._warm = False
+        self.published = 0
+        self.state = "connecting"
+        self.error = ""
+
+    # -- session ------------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open now, or (a client whose router is not there yet) keep trying in the
+        background. Raises PublisherError for a configuration that can never work."""
+        if self._try_open(first=True):
+            return
+        self._opener = threading.Thread(target=self._open_loop, name="zenoh-open", daemon=True)
+        self._opener.start()
+
+    def _try_open(self, first: bool = False) -> bool:
+        try:
+            session = zenoh.open(self._config)
+        except zenoh.ZError as e:
+            text = _one_line(e)
+            retryable = "Unable to connect" in text or "Timeout" in text
+            if first and not retryable:
+                raise PublisherError(f"cannot open the Zenoh session: {text}") from None
+            if first or text != self.error:
+                log.warning("zenoh: %s; retrying", text)
+            self.error = text
+            return False
+        self.session = session
+        self._token = session.liveliness().declare_token(f"{self.prefix}/gateway/{self.name}")
+        self._queryable = session.declare_queryable(f"{self.prefix}/**", self._on_query)
+        self.state = "open"
+        self.error = ""
+        if not first:
+            log.info("zenoh: session open")
+        return True
+
+    def _open_loop(self) -> None:
+        delay = 0.1
+        while not self._stop.wait(delay):
+            if self._try_open():
+                return
+            delay = min(delay * 2, RETRY_MAX_S)
+
+    def close(self) -> None:
+        session, self.session = self.session, None
+        if session is None:
+            return
+        with self._lock:
+            for pub in self._pubs.values():
+                try:
+                    pub.undeclare()
+                except zenoh.ZError:
+                    pass
+            self._pubs.clear()
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+            session.close()
+        except zenoh.ZError as e:
+            log.warning("zenoh: closing: %s", _one_line(e))
+
+    # -- publishing ---------------------------------------------------------------------------
+
+    def _publisher(self, key: str, express: bool) -> Any:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None and self.session is not None:
+                    pub = zenoh.ext.declare_advanced_publisher(
+                        self.session, key,
+                        encoding=MSGPACK_ENCODING,
+                        congestion_control=zenoh.CongestionControl.DROP,
+                        priority=zenoh.Priority.INTERACTIVE_HIGH if express else
+                        zenoh.Priority.DATA,
+                        express=express,
+                        cache=zenoh.ext.CacheConfig(max_samples=1),
+                        publisher_detection=True,
+                    )
+                    self._pubs[key] = pub
+        return pub
+
+    def put(self, key: str, payload: bytes, express: bool = True) -> None:
+        """Publish one message; never blocks on subscribers, never raises for the network."""
+        self._latest[key] = payload
+        if self.session is None:
+            return
+        if not self._warm:
+            self._warm_up()
+        try:
+            self._publisher(key, express).put(payload)
+            self.published += 1
+        except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
+            if self.error != _one_line(e):
+                self.error = _one_line(e)
+                log.warning("zenoh: put %s: %s", key, self.error)
+
+    def _warm_up(self) -> None:
+        """The session just opened: publish what was decoded while it was not, so late
+        joiners and caches start from the latest values."""
+        self._warm = True
+        for key, payload in list(self._latest.items()):
+            self.put(key, payload, express=not key.endswith("/health"))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        for key, payload in list(self._latest.items()):
+            if query.key_expr.intersects(key):
+                try:
+                    query.reply(key, payload, encoding=MSGPACK_ENCODING)
+                except zenoh.ZError:
+                    return

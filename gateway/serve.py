@@ -1,0 +1,295 @@
+"""``ifi-gateway serve``: own one source, decode it, publish it over Zenoh.
+
+Threads: the reader (read, record, decode, publish: one thread, so a packet goes out the moment
+its last byte is read, with no queue in between), the health publisher (once a second), and the
+main thread, which only waits for SIGINT/SIGTERM and then shuts everything down in order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from ifi_client.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
+from ifi_client.session import SessionConfigError, add_session_arguments, options_from_args
+
+from gateway import __version__
+from gateway.capture import RecordingWriter
+from gateway.decoder import (
+    SOURCES,
+    Decoder,
+    SourceDetected,
+    SyncAcquired,
+    TeamChanged,
+    UndefinedFrameReceived,
+)
+from gateway.publisher import Publisher, PublisherError
+from gateway.simulator import PACKET_RATE_HZ, Simulator
+from gateway.sources import (
+    ReplaySource,
+    SerialSource,
+    SimulatorSource,
+    Source,
+    SourceError,
+    default_name,
+)
+
+log = logging.getLogger("ifi-gateway")
+
+FLUSH_EVERY_S = 0.5
+RATE_WINDOW_S = 5.0
+
+
+class ServeError(Exception):
+    """A start-up problem the user must fix; one line, exit code 2."""
+
+
+def _speed(text: str) -> float:
+    if text == "max":
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed must be a number or max, not {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"speed must be above 0, not {text}")
+    return value
+
+
+def _key_chunk(text: str) -> str:
+    if not text or any(c in text for c in "*$?#/ ") or text.startswith("@"):
+        raise argparse.ArgumentTypeError(f"not usable in a key expression: {text!r}")
+    return text
+
+
+def _prefix(text: str) -> str:
+    parts = text.strip("/").split("/")
+    for p in parts:
+        _key_chunk(p)
+    return "/".join(parts)
+
+
+def add_serve_parser(sub: Any) -> None:
+    from gateway.cli import _int_range, _positive_float
+
+    p = sub.add_parser("serve", help="run the gateway: one source, published over Zenoh")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--serial", metavar="URL",
+                     help="device path (/dev/ttyUSB0, COM3) or pyserial URL "
+                          "(socket://host:port, rfc2217://host:port)")
+    src.add_argument("--simulate", action="store_true", help="the built-in simulator")
+    src.add_argument("--replay", metavar="FILE", help="a recording (file or folder) or capture")
+    p.add_argument("--baud", type=_int_range(50, 4_000_000, "baud"), default=19200)
+    p.add_argument("--source", choices=SOURCES, default="auto",
+                   help="stream mode (default auto-detect); with --simulate, rc or oi")
+    p.add_argument("--team", type=_int_range(0, 4095, "team"), default=1234,
+                   help="simulated team number")
+    p.add_argument("--channel", type=_int_range(0, 63, "channel"), default=7,
+                   help="simulated radio channel")
+    p.add_argument("--speed", type=_speed, default=1.0, metavar="X|max",
+                   help="replay speed factor, or max for as fast as possible")
+    p.add_argument("--loop", action="store_true", help="replay forever")
+    p.add_argument("--exit-at-end", action="store_true",
+                   help="exit when a replay ends (default: keep serving the last values)")
+    p.add_argument("--prefix", type=_prefix, default="ifi", help="key prefix (default ifi)")
+    p.add_argument("--name", type=_key_chunk,
+                   help="gateway name in keys (default host-device, e.g. robot-pc-ttyUSB0)")
+    p.add_argument("--record", metavar="DIR", help="record the raw stream with receive times")
+    p.add_argument("--record-max-mb", type=_positive_float, default=64.0, metavar="MB",
+                   help="start a new recording file past this size (default 64)")
+    p.add_argument("--battery-scale", type=_positive_float, default=DEFAULT_BATTERY_SCALE,
+                   metavar="VOLTS", help="volts per battery count (default 15.64/256)")
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
+    add_session_arguments(p)
+
+
+class Gateway:
+    def __init__(self, source: Source, decoder: Decoder, publisher: Publisher,
+                 recorder: RecordingWriter | None, stop: threading.Event,
+                 exit_at_end: bool = False) -> None:
+        self.source = source
+        self.decoder = decoder
+        self.publisher = publisher
+        self.recorder = recorder
+        self.stop = stop
+        self.exit_at_end = exit_at_end
+        self.prefix = publisher.prefix
+        self.started = time.monotonic()
+        self.bytes_read = 0
+        self.teams_seen: set[int] = set()
+        self._rates: collections.deque[tuple[float, dict[str, int]]] = collections.deque()
+
+    # -- the reader thread ---------------------------------------------------------------------
+
+    def run_reader(self) -> None:
+        last_flush = time.monotonic()
+        while not self.stop.is_set():
+            try:
+                self._step()
+                if self.recorder is not None and time.monotonic() - last_flush >= FLUSH_EVERY_S:
+                    self.recorder.flush()
+                    last_flush = time.monotonic()
+                if self.exit_at_end and self.source.state == "finished":
+                    log.info("replay finished; exiting")
+                    self.stop.set()
+            except Exception:  # the gateway must not die; report and go on
+                log.exception("unexpected error in the reader; continuing")
+                self.stop.wait(0.2)
+
+    def _step(self) -> None:
+        t, data = self.source.read()
+        if data is None:
+            if self.recorder is not None:
+                self.recorder.write(t, b"")
+            items = self.decoder.reset()
+        elif data:
+            self.bytes_read += len(data)
+            if self.recorder is not None:
+                self.recorder.write(t, data)
+            items = self.decoder.receive_data(data, t)
+        else:
+            return
+        for item in items:
+            if isinstance(item, Frame):
+                self.publish_frame(item)
+            elif isinstance(item, UndefinedFrameReceived):
+                self.publisher.put(f"{self.prefix}/{item.team}/raw", RawPacket(
+                    item.seq, item.rx_time_ns, "undefined", item.team, item.raw).to_msgpack())
+            elif isinstance(item, SyncAcquired):
+                if item.team not in self.teams_seen:
+                    log.info("in sync: team %d", item.team)
+                self.teams_seen.add(item.team)
+            elif isinstance(item, TeamChanged):
+                log.info("team changed from %d to %d", item.old, item.new)
+            elif isinstance(item, SourceDetected):
+                log.info("stream mode: %s", item.source)
+
+    def publish_frame(self, frame: Frame) -> None:
+        base = f"{self.prefix}/{frame.team}/"
+        self.publisher.put(base + frame.FRAME, frame.to_msgpack())
+        self.publisher.put(base + "raw", RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME,
+                                                   frame.team, frame.raw).to_msgpack())
+
+    # -- health ---------------------------------------------------------------------------------
+
+    def health(self) -> Health:
+        now = time.monotonic()
+        stats = self.decoder.stats
+        counts = dict(stats.packets)
+        self._rates.append((now, counts))
+        while len(self._rates) > 2 and now - self._rates[0][0] > RATE_WINDOW_S:
+            self._rates.popleft()
+        t0, c0 = self._rates[0]
+        dt = now - t0
+        rates = {k: round((counts[k] - c0[k]) / dt, 3) if dt > 0 else 0.0
+                 for k in ("oi", "legacy", "extended", "status")}
+        mode = self.decoder.detected or ""
+        if mode == "rc":
+            expected = {"oi": 0.0, **{k: round(PACKET_RATE_HZ / 3, 3)
+                                      for k in ("legacy", "extended", "status")}}
+        elif mode == "oi":
+            expected = {"oi": round(PACKET_RATE_HZ, 3), "legacy": 0.0, "extended": 0.0,
+                        "status": 0.0}
+        else:
+            expected = {}
+        recording = ""
+        if self.recorder is not None and self.recorder.path is not None:
+            recording = str(self.recorder.path)
+        return Health(
+            name=self.publisher.name, version=__version__, time_ns=time.time_ns(),
+            uptime_s=round(now - self.started, 3), source=self.source.name,
+            source_state=self.source.state, source_error=self.source.error,
+            detected_mode=mode, locked=self.decoder.locked,
+            team=self.decoder.team if self.decoder.team is not None else -1,
+            teams_seen=tuple(sorted(self.teams_seen)), bytes_read=self.bytes_read,
+            bytes_discarded=stats.bytes_discarded, packets=counts, rates_hz=rates,
+            expected_rates_hz=expected, resyncs=stats.resyncs,
+            candidates_rejected=stats.candidates_rejected, team_changes=stats.team_changes,
+            undefined_frames=counts["undefined"], reconnects=self.source.reconnects,
+            published=self.publisher.published, recording=recording,
+            extra={"zenoh_state": self.publisher.state, "zenoh_error": self.publisher.error},
+        )
+
+    def run_health(self) -> None:
+        key = f"{self.prefix}/gateway/{self.publisher.name}/health"
+        while True:
+            try:
+                self.publisher.put(key, self.health().to_msgpack(), express=False)
+            except Exception:
+                log.exception("unexpected error publishing health; continuing")
+            if self.stop.wait(1.0):
+                return
+
+
+def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
+    if args.simulate:
+        mode = args.source if args.source in ("rc", "oi") else "rc"
+        return SimulatorSource(Simulator(source=mode, team=args.team, channel=args.channel),
+                               stop)
+    if args.replay:
+        return ReplaySource(args.replay, args.speed, args.loop, stop)
+    return SerialSource(args.serial, args.baud, stop)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from gateway.cli import UsageError
+
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="ifi-gateway: %(message)s")
+    stop = threading.Event()
+    try:
+        options = options_from_args(args, timestamping=True)
+        options.to_config()  # a broken config is a start-up error, before anything opens
+        source = _make_source(args, stop)
+    except (SessionConfigError, SourceError) as e:
+        raise UsageError(str(e)) from None
+    name = args.name or default_name(source)
+    publisher = Publisher(options, args.prefix, name, stop)
+    try:
+        publisher.open()
+    except PublisherError as e:
+        source.close()
+        raise UsageError(str(e)) from None
+    recorder = None
+    if args.record:
+        try:
+            recorder = RecordingWriter(args.record, int(args.record_max_mb * 2**20), name)
+        except OSError as e:
+            source.close()
+            publisher.close()
+            raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+    decoder = Decoder(source="auto" if args.simulate else args.source,
+                      battery_scale=args.battery_scale)
+    gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
+             source.name, args.prefix, options.effective_mode)
+    reader = threading.Thread(target=gw.run_reader, name="reader", daemon=True)
+    health = threading.Thread(target=gw.run_health, name="health", daemon=True)
+    reader.start()
+    health.start()
+    while not stop.wait(0.25):
+        pass
+    reader.join(timeout=1.0)
+    health.join(timeout=0.5)
+    if recorder is not None:
+        recorder.close()
+    source.close()
+    publisher.close()
+    log.info("stopped")
+    if reader.is_alive():  # a read stuck in a driver must not keep the process alive
+        logging.shutdown()
+        os._exit(0)
+    return 0

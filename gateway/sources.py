@@ -1,0 +1,241 @@
+"""Where the bytes come from: a serial device (or any pyserial URL), the simulator, a replay.
+
+Each source is read from one thread with ``read()``, which returns ``(rx_time_ns, data)``;
+``data`` is b"" when nothing arrived within a short timeout, and ``None`` marks a reset (the
+device was reopened), after which the caller starts the decoder afresh. A source never raises
+for a lost device: it reports its ``state`` and recovers by itself. Only a problem the user must
+fix (permission denied, a port another program holds) raises ``SourceError`` at start.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import threading
+import time
+from collections.abc import Iterator
+
+import serial
+
+from gateway.capture import CaptureError, capture_files, read_chunks
+from gateway.protocol import PACKET_SIZE
+from gateway.simulator import PACKET_PERIOD_S, Simulator
+
+log = logging.getLogger("ifi-gateway")
+
+READ_TIMEOUT_S = 0.05
+BACKOFF_START_S = 0.05
+BACKOFF_MAX_S = 0.5  # retries never slower than twice a second
+
+
+class SourceError(Exception):
+    """A source that cannot work until the user acts; the text is one line."""
+
+
+class Source:
+    name = ""
+    state = "open"  # open | waiting | reconnecting | finished
+    error = ""
+    reconnects = 0
+
+    def read(self) -> tuple[int, bytes | None]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+def _is_url(name: str) -> bool:
+    return "://" in name
+
+
+class SerialSource(Source):
+    """A serial device by path or any pyserial URL (``socket://``, ``rfc2217://``)."""
+
+    def __init__(self, url: str, baud: int = 19200, stop: threading.Event | None = None) -> None:
+        self.name = url
+        self.url = url
+        self.baud = baud
+        self._stop = stop or threading.Event()
+        self._port: serial.SerialBase | None = None
+        self._backoff = BACKOFF_START_S
+        self._reset_pending = False
+        self.state = "waiting"
+        self._open(first=True)
+
+    def _open(self, first: bool = False) -> bool:
+        try:
+            port = serial.serial_for_url(self.url, baudrate=self.baud, bytesize=8, parity="N",
+                                         stopbits=1, timeout=READ_TIMEOUT_S, exclusive=True,
+                                         do_not_open=True)
+            port.open()
+        except (serial.SerialException, OSError, ValueError) as e:
+            return self._open_failed(e, first)
+        self._port = port
+        if self.state != "open":
+            log.info("%s: open at %d baud", self.url, self.baud)
+        self.state = "open"
+        self.error = ""
+        self._backoff = BACKOFF_START_S
+        return True
+
+    def _open_failed(self, e: Exception, first: bool) -> bool:
+        err = getattr(e, "errno", None)
+        text = str(e)
+        if err == errno.EACCES or "Permission denied" in text:
+            if first:
+                raise SourceError(
+                    f"{self.url}: permission denied; add yourself to the dialout group "
+                    f"(sudo usermod -aG dialout $USER, then log in again)") from None
+        elif "exclusively lock" in text or err in (errno.EBUSY, errno.EAGAIN):
+            if first:
+                raise SourceError(f"{self.url}: port is busy: another program has it open "
+                                  f"(close it, or share the port through this gateway)") from None
+        elif isinstance(e, ValueError) or (
+                _is_url(self.url) and not self.url.startswith(("socket://", "rfc2217://"))):
+            if first:
+                raise SourceError(f"{self.url}: {text}") from None
+        missing = err == errno.ENOENT or "No such file" in text or "could not open" in text
+        reason = "device not found" if missing else text
+        if first or reason != self.error:
+            if first and missing:
+                log.warning("%s: device not found; waiting for it to appear", self.url)
+            else:
+                log.warning("%s: %s; retrying", self.url, reason)
+        self.error = reason
+        return False
+
+    def read(self) -> tuple[int, bytes | None]:
+        if self._port is None:
+            if self._stop.wait(self._backoff):
+                return time.time_ns(), b""
+            self._backoff = min(self._backoff * 2, BACKOFF_MAX_S)
+            if self._open() and self._reset_pending:
+                self._reset_pending = False
+                self.reconnects += 1
+                return time.time_ns(), None
+            return time.time_ns(), b""
+        port = self._port
+        try:
+            data = port.read(port.in_waiting or 1)
+        except (serial.SerialException, OSError, TypeError) as e:
+            # TypeError: pyserial's socket:// backend after the peer went away.
+            self._lost(str(e) or type(e).__name__)
+            return time.time_ns(), b""
+        return time.time_ns(), data
+
+    def _lost(self, reason: str) -> None:
+        log.warning("%s: lost (%s); reconnecting", self.url, reason)
+        self.error = reason
+        self.state = "reconnecting"
+        self._reset_pending = True
+        self.close()
+
+    def close(self) -> None:
+        if self._port is not None:
+            try:
+                self._port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._port = None
+
+
+class SimulatorSource(Source):
+    """The built-in simulator at the real packet rate, one packet per read."""
+
+    def __init__(self, sim: Simulator, stop: threading.Event | None = None) -> None:
+        self.name = f"simulate:{sim.source}"
+        self.sim = sim
+        self._stop = stop or threading.Event()
+        self._i = 0
+        self._next = time.monotonic()
+
+    def read(self) -> tuple[int, bytes | None]:
+        delay = self._next - time.monotonic()
+        if delay > 0 and self._stop.wait(delay):
+            return time.time_ns(), b""
+        self._next += PACKET_PERIOD_S
+        if self._next < time.monotonic() - 1.0:  # fell far behind (suspended): don't burst
+            self._next = time.monotonic()
+        packet = self.sim.packet(self._i)
+        self._i += 1
+        return time.time_ns(), packet
+
+
+class ReplaySource(Source):
+    """A recording or raw capture, paced as recorded (``speed`` times faster; 0 = at once).
+    Raw captures have no times: they are paced at one packet per controller loop."""
+
+    def __init__(self, path: str, speed: float = 1.0, loop: bool = False,
+                 stop: threading.Event | None = None) -> None:
+        self.name = f"replay:{path}"
+        self.path = path
+        self.speed = speed
+        self.loop = loop
+        self._stop = stop or threading.Event()
+        try:  # a missing or unreadable file is a start-up error
+            with open(capture_files(path)[0], "rb"):
+                pass
+        except (CaptureError, OSError) as e:
+            raise SourceError(str(e)) from None
+        self._items = self._iter()
+        self._origin = time.monotonic()
+        self._first_t: int | None = None
+        self._n = 0
+
+    def _iter(self) -> Iterator[tuple[int | None, bytes]]:
+        """(recorded time or None for a raw capture, data); b"" marks a reset."""
+        while True:
+            for t, data in read_chunks(self.path):
+                if t == 0 and data:
+                    for i in range(0, len(data), PACKET_SIZE):
+                        yield None, data[i:i + PACKET_SIZE]
+                else:
+                    yield t, data
+            if not self.loop:
+                return
+            yield None, b""  # between loops, as after a reconnect
+
+    def read(self) -> tuple[int, bytes | None]:
+        if self.state == "finished":
+            self._stop.wait(READ_TIMEOUT_S)
+            return time.time_ns(), b""
+        try:
+            t, data = next(self._items)
+        except StopIteration:
+            self.state = "finished"
+            log.info("%s: replay finished", self.path)
+            return time.time_ns(), b""
+        except CaptureError as e:
+            self.state, self.error = "finished", str(e)
+            log.warning("%s", e)
+            return time.time_ns(), b""
+        if not data:
+            self._first_t, self._n, self._origin = None, 0, time.monotonic()
+            return time.time_ns(), None
+        if self.speed > 0:
+            if t is None:
+                self._n += 1
+                target = self._origin + self._n * PACKET_PERIOD_S / self.speed
+            else:
+                if self._first_t is None:
+                    self._first_t, self._origin = t, time.monotonic()
+                target = self._origin + (t - self._first_t) / 1e9 / self.speed
+            delay = target - time.monotonic()
+            if delay > 0:
+                self._stop.wait(min(delay, 10.0))
+        return time.time_ns(), data
+
+
+def default_name(source: Source) -> str:
+    """Host plus device, readable and unique per port: ``robot-pc-ttyUSB0``."""
+    host = os.uname().nodename.split(".")[0] or "host"
+    if isinstance(source, SerialSource):
+        dev = source.url.rstrip("/").split("/")[-1].split(":")[-1] or "serial"
+    elif isinstance(source, SimulatorSource):
+        dev = "sim"
+    else:
+        dev = "replay"
+    raw = f"{host}-{dev}"
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in raw)

@@ -44,6 +44,7 @@ from gateway.sources import (
 log = logging.getLogger("ifi-gateway")
 
 FLUSH_EVERY_S = 0.5
+REPLAY_SETTLE_S = 0.5
 RATE_WINDOW_S = 5.0
 
 
@@ -276,6 +277,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
              source.name, args.prefix, options.effective_mode)
+    if args.replay and publisher.session is not None:
+        # A replay starts the moment it opens; give subscribers' declarations a moment to
+        # arrive so the first messages are not published to nobody.
+        stop.wait(REPLAY_SETTLE_S)
     reader = threading.Thread(target=gw.run_reader, name="reader", daemon=True)
     health = threading.Thread(target=gw.run_health, name="health", daemon=True)
     reader.start()

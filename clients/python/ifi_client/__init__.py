@@ -19,10 +19,21 @@ from ifi_client.messages import (
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    # The Zenoh client is imported on first use, so the message types load without Zenoh.
+    if name in ("Client", "Subscription"):
+        from ifi_client import client
+
+        return getattr(client, name)
+    raise AttributeError(name)
+
+
 __all__ = [
     "FRAME_KINDS",
     "MSGPACK_ENCODING",
     "AuxFlags",
+    "Client",
     "ExtendedFrame",
     "Frame",
     "Health",
@@ -33,5 +44,6 @@ __all__ = [
     "OiFrame",
     "RawPacket",
     "StatusFrame",
+    "Subscription",
     "decode_message",
 ]

@@ -1,0 +1,202 @@
+"""Subscribe to ifi-gateway telemetry over Zenoh and get typed messages.
+
+    from ifi_client import Client
+
+    with Client(mode="client", connect=["tcp/robot-pc:7447"]) as c:
+        for status in c.subscribe("status", team=1234):
+            print(status.main_battery_volts)
+
+Subscriptions use zenoh-ext's AdvancedSubscriber: with ``history=True`` the gateway's cache
+hands over the latest message of every matching key the moment you join, and gateways that
+start later are found by themselves.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from ifi_client.messages import FRAME_KINDS, Health, Message, MessageError, decode_message
+from ifi_client.session import SessionOptions
+
+KINDS = (*FRAME_KINDS, "raw")
+DEFAULT_QUEUE = 1024
+
+
+class Subscription:
+    """A live subscription. Iterate it for messages (it keeps the newest ``queue_size`` when
+    you fall behind, and counts what it dropped), or give ``subscribe`` a callback."""
+
+    def __init__(self, queue_size: int) -> None:
+        self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
+        self._ready = threading.Condition()
+        self._closed = False
+        self._sub: Any = None
+        self.dropped = 0
+        self.errors = 0
+        self.last_error = ""
+
+    def _push(self, msg: Message) -> None:
+        with self._ready:
+            if len(self._queue) == self._queue.maxlen:
+                self.dropped += 1
+            self._queue.append(msg)
+            self._ready.notify()
+
+    def get(self, timeout: float | None = None) -> Message | None:
+        """The next message, or None after ``timeout`` seconds or once closed."""
+        with self._ready:
+            if not self._queue and not self._closed:
+                self._ready.wait(timeout)
+            return self._queue.popleft() if self._queue else None
+
+    def __iter__(self) -> Iterator[Message]:
+        while True:
+            msg = self.get(timeout=0.5)
+            if msg is not None:
+                yield msg
+            elif self._closed:
+                return
+
+    def close(self) -> None:
+        with self._ready:
+            self._closed = True
+            self._ready.notify_all()
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except zenoh.ZError:
+                pass
+            self._sub = None
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Client:
+    """A Zenoh session to one or more gateways.
+
+    Options are those of every ifi tool: ``mode`` (``peer``, ``client``, ``router``),
+    ``connect`` and ``listen`` endpoint lists, ``multicast`` scouting on/off, and a Zenoh
+    ``config_file`` for TLS, user/password or access control. ``prefix`` must match the
+    gateway's ``--prefix``. Use it as a context manager, or call ``close()``.
+    """
+
+    def __init__(self, mode: str | None = None, connect: Sequence[str] = (),
+                 listen: Sequence[str] = (), multicast: bool | None = None,
+                 config_file: str | None = None, prefix: str = "ifi") -> None:
+        self.options = SessionOptions(mode=mode, connect=list(connect), listen=list(listen),
+                                      multicast=multicast, config_file=config_file)
+        self.prefix = prefix.strip("/")
+        self.session = zenoh.open(self.options.to_config())
+        self._subs: list[Subscription] = []
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+        self._subs.clear()
+        self.session.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def key(self, frame: str, team: int | str = "*") -> str:
+        """The key expression of a frame kind (or ``raw``, or ``*`` for all) for a team."""
+        if frame != "*" and frame not in KINDS:
+            raise ValueError(f"frame must be one of {', '.join(KINDS)} or *, not {frame!r}")
+        return f"{self.prefix}/{team}/{frame}"
+
+    def subscribe(self, frame: str, team: int | str = "*",
+                  callback: Callable[[Message], Any] | None = None, history: bool = True,
+                  queue_size: int = DEFAULT_QUEUE) -> Subscription:
+        """Typed messages of one frame kind (``oi``, ``legacy``, ``extended``, ``status``,
+        ``raw``, or ``*`` for every frame kind) for one team or all (``"*"``).
+
+        With a callback, it is called on a Zenoh thread for each message: keep it short.
+        Without one, iterate the returned Subscription. With ``history``, the latest message
+        of each matching key arrives at once."""
+        sub = Subscription(queue_size)
+        deliver = callback or sub._push
+        prefix_len = len(self.prefix) + 1
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            kind = key[prefix_len:].rsplit("/", 1)[-1]
+            if frame == "*" and kind == "raw":
+                return
+            try:
+                msg = decode_message(sample.payload.to_bytes(), kind)
+            except MessageError as e:
+                sub.errors += 1
+                sub.last_error = f"{key}: {e}"
+                return
+            deliver(msg)
+
+        key = self.key(frame, team)
+        if history:
+            sub._sub = zenoh.ext.declare_advanced_subscriber(
+                self.session, key, on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+        else:
+            sub._sub = self.session.declare_subscriber(key, on_sample)
+        self._subs.append(sub)
+        return sub
+
+    def latest(self, frame: str, team: int | str = "*", timeout: float = 2.0) -> Message | None:
+        """The current value of one frame kind by query, or None if no gateway answered."""
+        for reply in self.session.get(self.key(frame, team), timeout=timeout):
+            if reply.ok is not None:
+                kind = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+                return decode_message(reply.ok.payload.to_bytes(), kind)
+        return None
+
+    def gateways(self, timeout: float = 2.0) -> list[str]:
+        """Names of the gateways alive now (from their liveliness tokens)."""
+        names = []
+        base = f"{self.prefix}/gateway/"
+        for reply in self.session.liveliness().get(base + "*", timeout=timeout):
+            if reply.ok is not None:
+                names.append(str(reply.ok.key_expr)[len(base):])
+        return sorted(set(names))
+
+    def health(self, name: str = "*", timeout: float = 2.0) -> Health | None:
+        """The latest health message of a gateway (or of any, with ``*``)."""
+        key = f"{self.prefix}/gateway/{name}/health"
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                msg = decode_message(reply.ok.payload.to_bytes(), "health")
+                assert isinstance(msg, Health)
+                return msg
+        return None
+
+    def subscribe_health(self, callback: Callable[[Health], Any] | None = None,
+                         name: str = "*", queue_size: int = 64) -> Subscription:
+        """Health messages of one gateway or all, once a second each."""
+        sub = Subscription(queue_size)
+        deliver = callback or sub._push
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode_message(sample.payload.to_bytes(), "health")
+            except MessageError as e:
+                sub.errors += 1
+                sub.last_error = str(e)
+                return
+            deliver(msg)  # type: ignore[arg-type]
+
+        sub._sub = zenoh.ext.declare_advanced_subscriber(
+            self.session, f"{self.prefix}/gateway/{name}/health", on_sample,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+        self._subs.append(sub)
+        return sub

@@ -1,0 +1,220 @@
+"""``ifi-watch``: a live terminal view of a robot's telemetry (works over SSH), or JSON lines.
+
+The view redraws in place with plain ANSI escapes (no curses, so it also works in a dumb pipe
+to ``less -R``), at most 20 times a second however fast packets arrive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+import zenoh
+
+from ifi_client.client import Client
+from ifi_client.messages import (
+    ExtendedFrame,
+    Frame,
+    Health,
+    LegacyFrame,
+    Message,
+    OiFrame,
+    StatusFrame,
+)
+from ifi_client.session import SessionConfigError, add_session_arguments
+
+STALE_AFTER_S = 1.0
+REDRAW_S = 0.05
+
+
+def to_json(msg: Message) -> str:
+    d = msg.to_dict()
+    if "raw" in d:
+        d["raw"] = d["raw"].hex()
+    return json.dumps(d, separators=(",", ":"))
+
+
+def bar(value: int, width: int = 24, centre: bool = True) -> str:
+    """A text bar for a 0-255 value; centred on 127 for PWMs and axes."""
+    if not centre:
+        n = round(value / 255 * width)
+        return "#" * n + "." * (width - n)
+    half = width // 2
+    off = round((value - 127) / 127 * half)
+    off = max(-half, min(half, off))
+    left = "." * (half + min(off, 0)) + "<" * -min(off, 0)
+    right = ">" * max(off, 0) + "." * (half - max(off, 0))
+    return left + "|" + right
+
+
+def led(on: bool, colour: str) -> str:
+    codes = {"green": "32", "red": "31"}
+    return f"\x1b[{codes[colour]}m●\x1b[0m" if on else "○"
+
+
+class View:
+    def __init__(self) -> None:
+        self.latest: dict[str, Frame] = {}
+        self.health: Health | None = None
+        self.last_rx = 0.0
+        self.lock = threading.Lock()
+        self.changed = threading.Event()
+
+    def on_frame(self, msg: Message) -> None:
+        if isinstance(msg, Frame):
+            with self.lock:
+                self.latest[msg.FRAME] = msg
+                self.last_rx = time.monotonic()
+            self.changed.set()
+
+    def on_health(self, h: Health) -> None:
+        with self.lock:
+            self.health = h
+        self.changed.set()
+
+    def render(self) -> list[str]:
+        with self.lock:
+            latest = dict(self.latest)
+            h = self.health
+            age = time.monotonic() - self.last_rx if self.last_rx else None
+        lines = []
+        any_frame = next(iter(latest.values()), None)
+        title = "ifi-watch"
+        if any_frame is not None:
+            title += f"  team {any_frame.team}  channel {any_frame.channel}"
+        if age is None:
+            title += "  \x1b[33mwaiting for data\x1b[0m"
+        elif age > STALE_AFTER_S:
+            title += f"  \x1b[41;97m STALE: no data for {age:.0f} s \x1b[0m"
+        else:
+            title += "  \x1b[32mlive\x1b[0m"
+        lines.append(title)
+        if h is not None:
+            rates = " ".join(f"{k} {v:.1f}/s" for k, v in h.rates_hz.items() if v)
+            lines.append(f"gateway {h.name}  {h.source} [{h.source_state}]  mode "
+                         f"{h.detected_mode or '?'}  {rates or 'no packets'}")
+            lines.append(f"  discarded {h.bytes_discarded} B  resyncs {h.resyncs}  reconnects "
+                         f"{h.reconnects}  teams {list(h.teams_seen)}")
+        lines.append("")
+        oi = latest.get("oi")
+        if isinstance(oi, OiFrame):
+            for n, p in enumerate(oi.ports, 1):
+                buttons = "".join(c if on else "-" for c, on in
+                                  zip("TOab", (p.trigger, p.top, p.aux1, p.aux2)))
+                lines.append(f"port {n}  x {p.x:3d} {bar(p.x, 16)}  y {p.y:3d} {bar(p.y, 16)}"
+                             f"  wheel {p.wheel:3d}  aux {p.aux:3d}  [{buttons}]")
+        leg = latest.get("legacy")
+        ext = latest.get("extended")
+        st = latest.get("status")
+        pwms: list[int] = list(leg.pwm) if isinstance(leg, LegacyFrame) else []
+        if isinstance(ext, ExtendedFrame):
+            pwms = (pwms or [127] * 14) + [ext.pwm15, ext.pwm16]
+        for i, v in enumerate(pwms, 1):
+            lines.append(f"PWM {i:2d} {v:3d} {bar(v)}")
+        rc = st or ext or leg
+        if rc is not None and hasattr(rc, "leds"):
+            leds = rc.leds  # type: ignore[attr-defined]
+            lines.append("")
+            lines.append(
+                f"PWM1 {led(leds.pwm1_green, 'green')}{led(leds.pwm1_red, 'red')}  "
+                f"PWM2 {led(leds.pwm2_green, 'green')}{led(leds.pwm2_red, 'red')}  "
+                f"relay1 {led(leds.relay1_green, 'green')}{led(leds.relay1_red, 'red')}  "
+                f"relay2 {led(leds.relay2_green, 'green')}{led(leds.relay2_red, 'red')}  "
+                f"switches {led(leds.switch1, 'green')}{led(leds.switch2, 'green')}"
+                f"{led(leds.switch3, 'green')}")
+            flags = rc.aux_flags  # type: ignore[attr-defined]
+            alarms = [name for name, on in flags._asdict().items() if on and name != "valid_rx"]
+            rx = "valid RX" if flags.valid_rx else "\x1b[31mno RX\x1b[0m"
+            lines.append(f"{rx}  " + (" ".join(f"\x1b[41;97m {a.upper()} \x1b[0m"
+                                               for a in alarms) or "no alarms"))
+        if isinstance(st, StatusFrame):
+            lines.append(f"main battery {st.main_battery_volts:5.2f} V ({st.main_battery_raw})  "
+                         f"backup {st.backup_battery_volts:5.2f} V  RC version {st.rc_version}")
+            lines.append(f"errors: master {st.master_error}  user {st.user_error}  warning "
+                         f"{st.user_warning}")
+        if isinstance(ext, ExtendedFrame):
+            lines.append(f"user bytes {list(ext.user_bytes)}  breakers tripped "
+                         f"{list(ext.breakers_tripped) or 'none'}"
+                         + ("  \x1b[41;97m BREAKER \x1b[0m" if ext.breaker_alarm else ""))
+        return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ifi-watch", description="live view of ifi-gateway data")
+    ap.add_argument("--team", default="*", help="team number (default: every team)")
+    ap.add_argument("--json", action="store_true", help="print messages as JSON lines")
+    ap.add_argument("--frames", default="*", choices=("*", "oi", "legacy", "extended", "status",
+                                                      "raw"),
+                    help="with --json: which messages (default every frame kind)")
+    ap.add_argument("--count", type=int, default=0, help="with --json: stop after N messages")
+    ap.add_argument("--prefix", default="ifi")
+    add_session_arguments(ap)
+    args = ap.parse_args(argv)
+    if args.team != "*" and not args.team.isdigit():
+        ap.error(f"--team must be a number or *, not {args.team!r}")
+    try:
+        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
+                        multicast=args.multicast, config_file=args.zenoh_config,
+                        prefix=args.prefix)
+    except SessionConfigError as e:
+        print(f"ifi-watch: error: {e}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as e:
+        print(f"ifi-watch: error: cannot open the Zenoh session: "
+              f"{' '.join(str(e).split()).split(' at /')[0]}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        return _run_json(client, args, stop) if args.json else _run_view(client, args, stop)
+    finally:
+        client.close()
+
+
+def _run_json(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:
+    sub = client.subscribe(args.frames, team=args.team)
+    n = 0
+    out = sys.stdout
+    try:
+        while not stop.is_set():
+            msg = sub.get(timeout=0.2)
+            if msg is None:
+                continue
+            out.write(to_json(msg) + "\n")
+            out.flush()
+            n += 1
+            if args.count and n >= args.count:
+                break
+    except BrokenPipeError:
+        pass
+    return 0
+
+
+def _run_view(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:
+    view = View()
+    client.subscribe("*", team=args.team, callback=view.on_frame)
+    client.subscribe_health(view.on_health)
+    out = sys.stdout
+    out.write("\x1b[?25l\x1b[2J")
+    try:
+        while not stop.is_set():
+            view.changed.wait(0.5)
+            view.changed.clear()
+            lines = view.render()
+            out.write("\x1b[H" + "\x1b[K\n".join(lines) + "\x1b[K\n\x1b[J")
+            out.flush()
+            stop.wait(REDRAW_S)
+    finally:
+        out.write("\x1b[?25h\n")
+        out.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -127,7 +127,7 @@ class Client:
         Without one, iterate the returned Subscription. With ``history``, the latest message
         of each matching key arrives at once."""
         sub = Subscription(queue_size)
-        deliver = callback or sub._push
+        deliver = callback if callback is not None else sub._push
         prefix_len = len(self.prefix) + 1
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -184,7 +184,7 @@ class Client:
                          name: str = "*", queue_size: int = 64) -> Subscription:
         """Health messages of one gateway or all, once a second each."""
         sub = Subscription(queue_size)
-        deliver = callback or sub._push
+        deliver = callback if callback is not None else sub._push
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:

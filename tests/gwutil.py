@@ -1,0 +1,179 @@
+"""Real parts for gateway tests: pseudo-terminals, gateway subprocesses, loopback Zenoh.
+
+Every Zenoh session here has multicast scouting off and tcp/127.0.0.1 endpoints on ports
+picked free at run time. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from conftest import ROOT
+from ifi_client import Client
+from ifi_client.messages import Frame, RawPacket
+
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")]),
+       "PYTHONUNBUFFERED": "1"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ep(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def wait_for(cond: Callable[[], Any], timeout: float = 10.0, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class Pty:
+    """A pseudo-terminal: the gateway opens the slave path through pyserial, the test writes
+    the master. ``link`` is a stable symlink that can be re-pointed (a replugged adapter)."""
+
+    def __init__(self, link: Path | None = None) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no line discipline on data written before the gateway opens
+        self.path = os.ttyname(self._slave)
+        self.link = link
+        if link is not None:
+            tmp = link.with_suffix(".new")
+            if tmp.is_symlink():
+                tmp.unlink()
+            tmp.symlink_to(self.path)
+            os.replace(tmp, link)
+
+    @property
+    def device(self) -> str:
+        return str(self.link or self.path)
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(self.master, view)
+            view = view[n:]
+
+    def write_paced(self, packets: Iterable[bytes], rate_hz: float) -> None:
+        period = 1.0 / rate_hz
+        t = time.monotonic()
+        for p in packets:
+            self.write(p)
+            t += period
+            delay = t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def unplug(self) -> None:
+        os.close(self.master)
+        os.close(self._slave)
+
+
+class GatewayProc:
+    """``ifi-gateway serve`` as a subprocess; stderr goes to a log file the test can read."""
+
+    def __init__(self, args: list[str], log: Path) -> None:
+        self.log = log
+        self._fh = open(log, "wb")
+        self.proc = subprocess.Popen([sys.executable, "-m", "gateway", "serve", *args],
+                                     stdout=self._fh, stderr=subprocess.STDOUT, env=ENV)
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout=timeout)
+
+    def stop(self) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._fh.close()
+        return self.proc.returncode
+
+
+def router_config(port: int) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"router"')
+    c.insert_json5("listen/endpoints", f'["{ep(port)}"]')
+    c.insert_json5("connect/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("timestamping/enabled", "true")
+    return c
+
+
+def client(port: int) -> Client:
+    """A client-mode ifi_client session to a router or gateway on ``port`` (retried while the
+    other side starts)."""
+    last: Exception | None = None
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            return Client(mode="client", connect=[ep(port)], multicast=False)
+        except zenoh.ZError as e:
+            last = e
+            time.sleep(0.1)
+    raise AssertionError(f"could not connect to {ep(port)}: {last}")
+
+
+class Collector:
+    """Collects typed messages from callbacks, thread-safely."""
+
+    def __init__(self) -> None:
+        self.items: list[Any] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, msg: Any) -> None:
+        with self._lock:
+            self.items.append(msg)
+
+    def frames(self) -> list[Frame]:
+        with self._lock:
+            return [m for m in self.items if isinstance(m, Frame)]
+
+    def raws(self) -> list[RawPacket]:
+        with self._lock:
+            return [m for m in self.items if isinstance(m, RawPacket)]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self.items)
+
+
+def without_time(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in d.items() if k != "rx_time_ns"}
+
+
+def serve_args(*extra: str, port: int | None = None, connect: int | None = None) -> list[str]:
+    args = ["--no-multicast", "--name", "test-gw", *extra]
+    if port is not None:
+        args += ["--listen", ep(port)]
+    if connect is not None:
+        args += ["--mode", "client", "--connect", ep(connect)]
+    return args

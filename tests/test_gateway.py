@@ -1,0 +1,441 @@
+"""The gateway as users run it: a subprocess reading a pseudo-terminal through pyserial,
+publishing over real Zenoh sessions on loopback, observed from this process."""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from gwutil import (
+    ENV,
+    Collector,
+    GatewayProc,
+    Pty,
+    client,
+    ep,
+    free_port,
+    router_config,
+    serve_args,
+    wait_for,
+    without_time,
+)
+from ifi_client.messages import Frame, Health, StatusFrame
+
+from gateway.capture import read_chunks
+from gateway.decoder import Decoder
+from gateway.simulator import FaultInjector, Faults, Simulator
+
+SIM = Simulator(source="rc", team=1234)
+
+
+@pytest.fixture
+def router() -> Iterator[int]:
+    """A Zenoh router hosted in this process; gateways and subscribers connect to it."""
+    port = free_port()
+    session = zenoh.open(router_config(port))
+    try:
+        yield port
+    finally:
+        session.close()
+
+
+@pytest.fixture
+def procs() -> Iterator[list[GatewayProc]]:
+    started: list[GatewayProc] = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def start(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayProc:
+    g = GatewayProc(args, tmp_path / f"gateway{len(procs)}.log")
+    procs.append(g)
+    return g
+
+
+def expected_frames(data: bytes) -> list[Frame]:
+    d = Decoder()
+    items = d.receive_data(data)
+    return [f for f in items if isinstance(f, Frame)]
+
+
+def gateway_alive(c, name: str = "test-gw") -> bool:
+    return name in c.gateways(timeout=0.5)
+
+
+def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, procs) -> None:
+    pty = Pty(tmp_path / "ttyIFI")
+    gw = start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    with client(router) as c:
+        frames, raws = Collector(), Collector()
+        c.subscribe("*", callback=frames, history=False)
+        c.subscribe("raw", callback=raws, history=False)
+        wait_for(lambda: gateway_alive(c), what="the gateway's liveliness token")
+        time.sleep(0.3)
+        packets = [SIM.packet(i) for i in range(300)]
+        pty.write_paced(packets, rate_hz=200)
+        want = expected_frames(b"".join(packets))
+        assert len(want) == 300
+        wait_for(lambda: len(frames) >= 300 and len(raws) >= 300, timeout=20,
+                 what="300 frames and 300 raw messages")
+        time.sleep(0.3)  # anything extra would show up now
+        got = frames.frames()
+        assert [without_time(f.to_dict()) for f in got] == [without_time(f.to_dict())
+                                                            for f in want]
+        assert all(f.rx_time_ns > 0 for f in got)
+        raw = raws.raws()
+        assert [(r.seq, r.frame, r.team, r.raw) for r in raw] == [
+            (f.seq, f.FRAME, f.team, f.raw) for f in want]
+        assert [r.rx_time_ns for r in raw] == [f.rx_time_ns for f in got]
+    assert gw.proc.poll() is None
+
+
+def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
+    port = free_port()
+    pty = Pty()
+    start(procs, tmp_path, serve_args("--serial", pty.device, port=port))  # peer, listening
+    with client(port) as c:
+        wait_for(lambda: gateway_alive(c), what="gateway")
+        pty.write_paced([SIM.packet(i) for i in range(60)], rate_hz=400)
+        last_status = next(f for f in reversed(expected_frames(SIM.stream(60)))
+                           if isinstance(f, StatusFrame))
+        wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None
+                 and c.latest("status", 1234).seq == last_status.seq, what="latest status")
+    with client(port) as late:
+        t0 = time.monotonic()
+        sub = late.subscribe("status", team=1234)
+        msg = sub.get(timeout=5)
+        waited = time.monotonic() - t0
+        assert isinstance(msg, StatusFrame)
+        assert without_time(msg.to_dict()) == without_time(last_status.to_dict())
+        print(f"late joiner waited {waited * 1000:.1f} ms")
+        q = late.latest("status", 1234)
+        assert isinstance(q, StatusFrame) and q.seq == last_status.seq
+        assert late.gateways() == ["test-gw"]
+        h = wait_for(lambda: (x := late.health("test-gw")) is not None
+                     and x.packets["status"] == 20 and x, what="health after the stream")
+        assert isinstance(h, Health)
+        assert h.team == 1234 and h.detected_mode == "rc" and h.teams_seen == (1234,)
+        assert h.source == pty.device and h.source_state == "open"
+
+
+SUBSCRIBER = r"""
+import json, sys, time
+sys.path[:0] = sys.argv[3].split("|")
+from ifi_client import Client
+port, count = int(sys.argv[1]), int(sys.argv[2])
+seqs = []
+deadline = time.monotonic() + 60
+while True:
+    try:
+        c = Client(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast=False)
+        break
+    except Exception:
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.1)
+with c:
+    sub = c.subscribe("*", team=1234, history=False)
+    time.sleep(0.3)
+    print("ready", flush=True)
+    while len(seqs) < count and time.monotonic() < deadline:
+        m = sub.get(timeout=0.5)
+        if m is not None:
+            seqs.append(m.seq)
+    print(json.dumps(seqs), flush=True)
+"""
+
+
+def spawn_subscriber(port: int, count: int) -> subprocess.Popen:
+    paths = "|".join([str(Path(__file__).parent.parent), str(Path(__file__).parent.parent
+                                                             / "clients" / "python")])
+    return subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(port), str(count), paths],
+                            stdout=subprocess.PIPE, text=True, env=ENV)
+
+
+def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, router,
+                                                                    procs) -> None:
+    pty = Pty()
+    start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    count = 200
+    subs = [spawn_subscriber(router, count) for _ in range(10)]
+    try:
+        for s in subs:
+            assert s.stdout is not None
+            assert s.stdout.readline().strip() == "ready"
+        with client(router) as c:
+            wait_for(lambda: gateway_alive(c), what="gateway")
+        pty.write_paced([SIM.packet(i) for i in range(count)], rate_hz=40)
+        for s in subs:
+            out, _ = s.communicate(timeout=60)
+            assert json.loads(out.strip().splitlines()[-1]) == list(range(count))
+    finally:
+        for s in subs:
+            if s.poll() is None:
+                s.kill()
+
+
+def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, router, procs) -> None:
+    pty = Pty()
+    start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    stuck = spawn_subscriber(router, 10**6)
+    try:
+        assert stuck.stdout is not None and stuck.stdout.readline().strip() == "ready"
+        stuck.send_signal(signal.SIGSTOP)  # reads nothing from now on: its buffers fill
+        with client(router) as c:
+            wait_for(lambda: gateway_alive(c), what="gateway")
+            got = Collector()
+            c.subscribe("*", team=1234, callback=got, history=False)
+            time.sleep(0.3)
+            n = 3000
+            pty.write_paced((SIM.packet(i) for i in range(n)), rate_hz=1000)
+            wait_for(lambda: len(got) >= n, timeout=30, what=f"{n} frames")
+            assert [f.seq for f in got.frames()] == list(range(n))
+            assert wait_for(lambda: (h := c.health("test-gw")) is not None
+                            and h.packets["status"] == n // 3, what="health")
+    finally:
+        stuck.send_signal(signal.SIGCONT)
+        stuck.kill()
+        stuck.wait(timeout=10)
+
+
+def test_unplug_and_replug_resumes(tmp_path, router, procs) -> None:
+    link = tmp_path / "ttyUSB-IFI"
+    pty = Pty(link)
+    gw = start(procs, tmp_path, serve_args("--serial", str(link), connect=router))
+    with client(router) as c:
+        got = Collector()
+        c.subscribe("*", team=1234, callback=got, history=False)
+        wait_for(lambda: gateway_alive(c), what="gateway")
+        time.sleep(0.3)
+        pty.write_paced([SIM.packet(i) for i in range(30)], rate_hz=200)
+        wait_for(lambda: len(got) >= 30, what="first 30 frames")
+        pty.unplug()
+        link.unlink()
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.source_state == "reconnecting", what="health: reconnecting")
+        time.sleep(0.5)
+        assert gw.proc.poll() is None
+        pty2 = Pty(link)  # the adapter comes back under the same path
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.source_state == "open" and h.reconnects == 1, timeout=5,
+                 what="health: open again")
+        pty2.write_paced([SIM.packet(i) for i in range(30, 60)], rate_hz=200)
+        wait_for(lambda: len(got) >= 60, what="30 frames after the replug")
+        frames = got.frames()
+        assert [f.packet_number for f in frames] == list(range(60))
+        assert [f.seq for f in frames] == list(range(60))
+    assert "lost" in gw.text() and gw.proc.poll() is None
+
+
+def test_missing_device_at_start_is_waited_for(tmp_path, router, procs) -> None:
+    link = tmp_path / "ttyLATER"
+    gw = start(procs, tmp_path, serve_args("--serial", str(link), connect=router))
+    with client(router) as c:
+        got = Collector()
+        c.subscribe("*", callback=got, history=False)
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.source_state == "waiting", what="health: waiting")
+        time.sleep(1.0)
+        assert gw.proc.poll() is None
+        waiting_lines = [ln for ln in gw.text().splitlines() if "waiting" in ln]
+        assert len(waiting_lines) == 1, gw.text()
+        pty = Pty(link)
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.source_state == "open", timeout=5, what="device opened")
+        pty.write_paced([SIM.packet(i) for i in range(20)], rate_hz=200)
+        wait_for(lambda: len(got) >= 20, what="20 frames")
+
+
+ROUTER = r"""
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"router"')
+c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%s"]' % sys.argv[1])
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("timestamping/enabled", "true")
+with zenoh.open(c):
+    print("up", flush=True)
+    time.sleep(120)
+"""
+
+
+def start_router(port: int) -> subprocess.Popen:
+    p = subprocess.Popen([sys.executable, "-c", ROUTER, str(port)], stdout=subprocess.PIPE,
+                         text=True, env=ENV)
+    assert p.stdout is not None and p.stdout.readline().strip() == "up"
+    return p
+
+
+def test_router_restart_in_client_mode(tmp_path, procs) -> None:
+    port = free_port()
+    gw = start(procs, tmp_path, serve_args("--simulate", connect=port))
+    time.sleep(1.0)  # the gateway starts before its router: it must keep trying
+    assert gw.proc.poll() is None
+    router = start_router(port)
+    try:
+        with client(port) as c:
+            got = Collector()
+            c.subscribe("status", callback=got, history=False)
+            wait_for(lambda: len(got) >= 10, timeout=15, what="status frames via the router")
+            router.kill()
+            router.wait(timeout=5)
+            time.sleep(1.0)
+            assert gw.proc.poll() is None
+            before = max(f.seq for f in got.frames())
+            router = start_router(port)
+            wait_for(lambda: any(f.seq > before + 40 for f in got.frames()), timeout=20,
+                     what="status frames after the router came back")
+    finally:
+        router.kill()
+        router.wait(timeout=5)
+    assert gw.proc.poll() is None
+
+
+def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs) -> None:
+    rec = tmp_path / "rec"
+    pty = Pty()
+    live = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+                                             connect=router))
+    inj = FaultInjector(Faults(noise=0.05, drop=0.02), seed=4)
+    stream = b"".join(inj.apply(SIM.packet(i)) for i in range(200))
+    with client(router) as c:
+        a_frames, a_raw = Collector(), Collector()
+        a_subs = [c.subscribe("*", callback=a_frames, history=False),
+                  c.subscribe("raw", callback=a_raw, history=False)]
+        wait_for(lambda: gateway_alive(c), what="live gateway")
+        time.sleep(0.3)
+        for i in range(0, len(stream), 40):  # reads of varying size, as a real line gives
+            pty.write(stream[i:i + 40])
+            time.sleep(0.01)
+        want = len(expected_frames(stream))
+        wait_for(lambda: len(a_frames) >= want, what=f"{want} live frames, not {len(a_frames)}")
+        live.signal(signal.SIGTERM)
+        assert live.wait(timeout=5) == 0
+        assert b"".join(d for _, d in read_chunks(rec)) == stream
+        for sub in a_subs:
+            sub.close()
+
+        b_frames, b_raw = Collector(), Collector()
+        c.subscribe("*", callback=b_frames, history=False)
+        c.subscribe("raw", callback=b_raw, history=False)
+        start(procs, tmp_path, serve_args("--replay", str(rec), "--speed", "4", connect=router))
+        wait_for(lambda: len(b_frames) >= len(a_frames) and len(b_raw) >= len(a_raw),
+                 timeout=30, what="replayed frames")
+        time.sleep(0.3)
+        assert [without_time(f.to_dict()) for f in b_frames.frames()] == [
+            without_time(f.to_dict()) for f in a_frames.frames()]
+        assert [without_time(r.to_dict()) for r in b_raw.items] == [
+            without_time(r.to_dict()) for r in a_raw.items]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, sig) -> None:
+    rec = tmp_path / "rec"
+    pty = Pty()
+    gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+                                           port=free_port()))
+    wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
+    data = SIM.stream(100)
+    pty.write(data)
+    wait_for(lambda: rec.exists() and any(rec.iterdir()), what="recording file")
+    time.sleep(0.3)
+    gw.signal(sig)
+    assert gw.wait(timeout=2.0) == 0  # the promise: clean shutdown within 2 s
+    assert b"".join(d for _, d in read_chunks(rec)) == data
+    assert "Traceback" not in gw.text()
+
+
+def run_serve(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gateway", "serve", *args],
+                          capture_output=True, timeout=timeout, env=ENV, text=True)
+
+
+def assert_one_line(p: subprocess.CompletedProcess, *words: str) -> None:
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_bad_flags_and_sources(tmp_path) -> None:
+    assert_one_line(run_serve(), "one of the arguments")
+    assert_one_line(run_serve("--simulate", "--serial", "/dev/x"), "not allowed")
+    assert_one_line(run_serve("--simulate", "--mode", "bridge"), "--mode")
+    assert_one_line(run_serve("--simulate", "--speed", "fast"), "speed")
+    assert_one_line(run_serve("--simulate", "--prefix", "ifi/*"), "prefix")
+    assert_one_line(run_serve("--serial", "bogus://nowhere", "--no-multicast"), "bogus")
+    assert_one_line(run_serve("--replay", str(tmp_path / "missing.ifirec"), "--no-multicast"),
+                    "no such file")
+
+
+def test_malformed_zenoh_config(tmp_path) -> None:
+    bad = tmp_path / "zenoh.json5"
+    bad.write_text('{ mode: "peer", listen: { endpoints: [ }')
+    assert_one_line(run_serve("--simulate", "--zenoh-config", str(bad)), "Zenoh config")
+    assert_one_line(run_serve("--simulate", "--zenoh-config", str(tmp_path / "nope.json5")),
+                    "Zenoh config")
+
+
+def test_listen_endpoint_in_use(tmp_path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert_one_line(run_serve("--simulate", "--no-multicast", "--listen", ep(port)),
+                        "Zenoh session")
+
+
+def test_busy_port_is_a_one_line_error(tmp_path) -> None:
+    pty = Pty()
+    fd = os.open(pty.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what another exclusive reader holds
+        assert_one_line(run_serve("--serial", pty.path, "--no-multicast"), "busy")
+    finally:
+        os.close(fd)
+
+
+def test_permission_denied_names_the_dialout_group(tmp_path) -> None:
+    pty = Pty()
+    os.chmod(pty.path, 0o600)
+    os.chmod(pty.path, 0o000)
+
+    def drop_root_override() -> None:
+        # Root opens anything: take away the capabilities that let it ignore file modes.
+        libc = ctypes.CDLL(None, use_errno=True)
+        for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+            if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
+                raise OSError(ctypes.get_errno(), "prctl")
+
+    p = subprocess.run([sys.executable, "-m", "gateway", "serve", "--serial", pty.path,
+                        "--no-multicast"], capture_output=True, text=True, timeout=30, env=ENV,
+                       preexec_fn=drop_root_override if os.geteuid() == 0 else None)
+    assert_one_line(p, "permission denied", "dialout")
+
+
+def test_ifi_watch_json_lines(tmp_path, procs) -> None:
+    port = free_port()
+    start(procs, tmp_path, serve_args("--simulate", port=port))
+    p = subprocess.run([sys.executable, "-m", "ifi_client.watch", "--json", "--count", "6",
+                        "--mode", "client", "--connect", ep(port), "--no-multicast"],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert p.returncode == 0, p.stderr
+    msgs = [json.loads(x) for x in p.stdout.splitlines()]
+    assert len(msgs) == 6
+    assert {m["frame"] for m in msgs} <= {"legacy", "extended", "status"}
+    assert all(len(m["raw"]) == 52 and m["team"] == 1234 for m in msgs)

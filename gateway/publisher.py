@@ -31,6 +31,26 @@ log = logging.getLogger("ifi-gateway")
 RETRY_MAX_S = 1.0
 
 
+# Zenoh waits this long (µs) for room in a full link queue before dropping a sample. Its
+# default, 1000, would let every stuck subscriber cost the publishing thread up to 1 ms a put.
+WAIT_BEFORE_DROP_US = 50
+_WAIT_KEY = "transport/link/tx/queue/congestion_control/drop/wait_before_drop"
+
+
+# Express samples travel one per batch; a burst (a resync releases up to 8 packets, 16
+# samples, at once) needs more than Zenoh's default 2 batches of queue.
+QUEUE_BATCHES = 16
+_QUEUE_KEY = "transport/link/tx/queue/size/interactive_high"
+
+
+def _tune_for_telemetry(config: zenoh.Config) -> None:
+    """Shorten the drop wait and deepen the frames' queue, unless a config file chose."""
+    if config.get_json(_WAIT_KEY) == "1000":
+        config.insert_json5(_WAIT_KEY, str(WAIT_BEFORE_DROP_US))
+    if config.get_json(_QUEUE_KEY) == "2":
+        config.insert_json5(_QUEUE_KEY, str(QUEUE_BATCHES))
+
+
 class PublisherError(Exception):
     """The session cannot be opened as configured; one line for the user."""
 
@@ -47,6 +67,7 @@ class Publisher:
         self.name = name
         self._stop = stop
         self._config = options.to_config()
+        _tune_for_telemetry(self._config)
         self.session: zenoh.Session | None = None
         self._pubs: dict[str, Any] = {}
         self._latest: dict[str, bytes] = {}

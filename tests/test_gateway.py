@@ -185,19 +185,21 @@ def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, rout
                 s.kill()
 
 
-def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, router, procs) -> None:
+def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None:
+    # Both subscribers connect straight to the gateway: only its own queues are in play.
+    port = free_port()
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
-    stuck = spawn_subscriber(router, 10**6)
+    start(procs, tmp_path, serve_args("--serial", pty.device, port=port))
+    stuck = spawn_subscriber(port, 10**6)
     try:
         assert stuck.stdout is not None and stuck.stdout.readline().strip() == "ready"
         stuck.send_signal(signal.SIGSTOP)  # reads nothing from now on: its buffers fill
-        with client(router) as c:
+        with client(port) as c:
             wait_for(lambda: gateway_alive(c), what="gateway")
             got = Collector()
             c.subscribe("*", team=1234, callback=got, history=False)
             time.sleep(0.3)
-            n = 3000
+            n = 3000  # 25 times the real rate, so the stuck link's buffers fill
             pty.write_paced((SIM.packet(i) for i in range(n)), rate_hz=1000)
             wait_for(lambda: len(got) >= n, timeout=30, what=f"{n} frames")
             assert [f.seq for f in got.frames()] == list(range(n))
@@ -431,6 +433,8 @@ def test_permission_denied_names_the_dialout_group(tmp_path) -> None:
 def test_ifi_watch_json_lines(tmp_path, procs) -> None:
     port = free_port()
     start(procs, tmp_path, serve_args("--simulate", port=port))
+    with client(port) as c:
+        wait_for(lambda: gateway_alive(c), what="gateway")
     p = subprocess.run([sys.executable, "-m", "ifi_client.watch", "--json", "--count", "6",
                         "--mode", "client", "--connect", ep(port), "--no-multicast"],
                        capture_output=True, text=True, timeout=60, env=ENV)

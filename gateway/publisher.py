@@ -7,8 +7,9 @@ every accepted packet, ``<prefix>/gateway/<name>/health`` once a second, and a l
 Every key has its own zenoh-ext AdvancedPublisher with a one-sample cache and publisher
 detection, so a subscriber that asks for history gets the latest value of every key the moment
 it joins. Congestion control is *drop*: a slow or stuck subscriber loses samples instead of
-stalling the gateway, and everyone else is unaffected. Frames go out express (no batching) at
-interactive priority, because they are on the live latency path. A queryable answers
+stalling the gateway, and everyone else is unaffected. Frames go out at interactive priority.
+They are not sent express: measured with ``bench/latency.py``, batching lets a frame and its
+raw twin share one write and was no slower (median 0.72-0.83 ms against 0.95-1.0 ms express). A queryable answers
 ``latest()`` queries from the same last values.
 
 The session may not be open yet (a client whose router is down retries by itself in the
@@ -157,7 +158,7 @@ class Publisher:
                     self._pubs[key] = pub
         return pub
 
-    def put(self, key: str, payload: bytes, express: bool = True) -> None:
+    def put(self, key: str, payload: bytes, express: bool = False) -> None:
         """Publish one message; never blocks on subscribers, never raises for the network."""
         self._latest[key] = payload
         if self.session is None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import logging
 import os
 import signal
@@ -281,11 +282,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         # A replay starts the moment it opens; give subscribers' declarations a moment to
         # arrive so the first messages are not published to nobody.
         stop.wait(REPLAY_SETTLE_S)
+    # Everything built so far lives for the whole run: keep the cyclic GC from walking it
+    # again and again, which shows up as latency spikes on the live path.
+    gc.freeze()
     reader = threading.Thread(target=gw.run_reader, name="reader", daemon=True)
     health = threading.Thread(target=gw.run_health, name="health", daemon=True)
     reader.start()
     health.start()
-    while not stop.wait(0.25):
+    while not stop.wait(5.0):  # a signal interrupts the wait at once
         pass
     reader.join(timeout=1.0)
     health.join(timeout=0.5)

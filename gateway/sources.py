@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import select
 import threading
 import time
 from collections.abc import Iterator
@@ -24,7 +25,7 @@ from gateway.simulator import PACKET_PERIOD_S, Simulator
 
 log = logging.getLogger("ifi-gateway")
 
-READ_TIMEOUT_S = 0.05
+READ_TIMEOUT_S = 0.2  # also how often an idle reader looks at the stop flag
 BACKOFF_START_S = 0.05
 BACKOFF_MAX_S = 0.5  # retries never slower than twice a second
 
@@ -118,7 +119,16 @@ class SerialSource(Source):
             return time.time_ns(), b""
         port = self._port
         try:
-            data = port.read(port.in_waiting or 1)
+            fd = getattr(port, "fd", None)
+            if fd is not None:
+                # A local device: one select and one read take whatever has arrived, where
+                # pyserial's read(1) would return the first byte alone.
+                ready, _, _ = select.select([fd], [], [], READ_TIMEOUT_S)
+                data = os.read(fd, 4096) if ready else b""
+                if ready and not data:
+                    raise serial.SerialException("device returned no data (disconnected?)")
+            else:
+                data = port.read(port.in_waiting or 1)
         except (serial.SerialException, OSError, TypeError) as e:
             # TypeError: pyserial's socket:// backend after the peer went away.
             self._lost(str(e) or type(e).__name__)

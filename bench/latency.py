@@ -1,0 +1,219 @@
+"""One-way latency: the last byte of a packet written to a pseudo-terminal -> the typed message
+in a subscriber callback in another process, through a gateway subprocess. In the same run, the
+baseline: raw Zenoh one-way latency of a same-sized message between two processes.
+
+Both are measured at 40 Hz over --packets packets (default 400) with CLOCK_MONOTONIC, which
+all processes on one Linux machine share. Printed: median and p99 of each, and their ratio.
+Aim: gateway median within 1.5x of raw Zenoh, p99 under 3 ms.
+
+    python bench/latency.py [--packets N] [--rate HZ]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+import tty
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")])}
+WARMUP = 12  # packets before the decoder is locked and the mode detected are not timed
+
+
+def now_ns() -> int:
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zconfig(mode: str, connect: str | None = None, listen: str | None = None):
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", f'"{mode}"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    c.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    return c
+
+
+# -- roles run as subprocesses -----------------------------------------------------------------
+
+def role_sub_gateway(port: int, count: int) -> None:
+    from ifi_client import Client
+
+    times: dict[int, tuple[int, int]] = {}
+
+    def on_msg(msg) -> None:
+        times[msg.seq] = (now_ns(), time.time_ns() - msg.rx_time_ns)
+
+    with Client(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast=False) as c:
+        c.subscribe("*", callback=on_msg, history=False)
+        print("ready", flush=True)
+        deadline = time.monotonic() + count / 10 + 30
+        while len(times) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+    print(json.dumps(times), flush=True)
+
+
+def role_sub_raw(port: int, count: int) -> None:
+    import zenoh
+
+    times: dict[int, int] = {}
+
+    def on_sample(s) -> None:
+        t = now_ns()
+        times[int.from_bytes(s.payload.to_bytes()[:8], "little")] = t
+
+    with zenoh.open(zconfig("client", connect=f"tcp/127.0.0.1:{port}")) as z:
+        z.declare_subscriber("bench/raw", on_sample)
+        print("ready", flush=True)
+        deadline = time.monotonic() + count / 10 + 30
+        while len(times) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+    print(json.dumps(times), flush=True)
+
+
+def role_pub_raw(port: int, count: int, rate: float, size: int) -> None:
+    import zenoh
+
+    with zenoh.open(zconfig("peer", listen=f"tcp/127.0.0.1:{port}")) as z:
+        pub = z.declare_publisher("bench/raw", encoding="application/msgpack",
+                                  congestion_control=zenoh.CongestionControl.DROP, express=True)
+        print("ready", flush=True)
+        sys.stdin.readline()  # the subscriber is up
+        sent: dict[int, int] = {}
+        t = time.monotonic()
+        for i in range(count):
+            payload = i.to_bytes(8, "little") + bytes(size - 8)
+            sent[i] = now_ns()
+            pub.put(payload)
+            t += 1 / rate
+            time.sleep(max(0.0, t - time.monotonic()))
+        time.sleep(0.5)
+    print(json.dumps(sent), flush=True)
+
+
+# -- the measurement ---------------------------------------------------------------------------
+
+def spawn(*args: str, stdin: bool = False) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE,
+                            stdin=subprocess.PIPE if stdin else None, text=True, env=ENV)
+
+
+def ready(p: subprocess.Popen) -> None:
+    assert p.stdout is not None
+    line = p.stdout.readline().strip()
+    if line != "ready":
+        raise SystemExit(f"helper process failed to start: {line!r}")
+
+
+def summary(lat_ns: list[int]) -> tuple[float, float]:
+    ms = sorted(x / 1e6 for x in lat_ns)
+    return statistics.median(ms), ms[min(len(ms) - 1, int(len(ms) * 0.99))]
+
+
+def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
+    from gateway.simulator import Simulator
+
+    sim = Simulator()
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = free_port()
+    gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial", os.ttyname(slave),
+                           "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast", "--name",
+                           "bench", "--source", "rc", "--log-level", "warning"], env=ENV)
+    try:
+        time.sleep(1.5)
+        sub = spawn("sub-gateway", str(port), str(count + WARMUP))
+        ready(sub)
+        time.sleep(0.5)
+        sent: dict[int, int] = {}
+        t = time.monotonic()
+        for i in range(count + WARMUP):
+            os.write(master, sim.packet(i))
+            sent[i] = now_ns()
+            t += 1 / rate
+            time.sleep(max(0.0, t - time.monotonic()))
+        out, _ = sub.communicate(timeout=60)
+        got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+    finally:
+        gw.terminate()
+        gw.wait(timeout=10)
+        os.close(master)
+        os.close(slave)
+    timed = [i for i in range(WARMUP, count + WARMUP) if i in got]
+    lat = [got[i][0] - sent[i] for i in timed]
+    after_read = [got[i][1] for i in timed]  # from the gateway's read returning to the callback
+    return lat, after_read
+
+
+def measure_raw(count: int, rate: float, size: int) -> list[int]:
+    port = free_port()
+    pub = spawn("pub-raw", str(port), str(count), str(rate), str(size), stdin=True)
+    ready(pub)
+    sub = spawn("sub-raw", str(port), str(count))
+    ready(sub)
+    time.sleep(0.5)
+    assert pub.stdin is not None
+    pub.stdin.write("go\n")
+    pub.stdin.flush()
+    out_pub, _ = pub.communicate(timeout=count / rate + 60)
+    out_sub, _ = sub.communicate(timeout=60)
+    sent = {int(k): v for k, v in json.loads(out_pub.strip().splitlines()[-1]).items()}
+    got = {int(k): v for k, v in json.loads(out_sub.strip().splitlines()[-1]).items()}
+    return [got[i] - sent[i] for i in sent if i in got]
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "pub-raw"):
+        role, *rest = sys.argv[1:]
+        if role == "sub-gateway":
+            role_sub_gateway(int(rest[0]), int(rest[1]))
+        elif role == "sub-raw":
+            role_sub_raw(int(rest[0]), int(rest[1]))
+        else:
+            role_pub_raw(int(rest[0]), int(rest[1]), float(rest[2]), int(rest[3]))
+        return
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--packets", type=int, default=400)
+    ap.add_argument("--rate", type=float, default=40.0)
+    args = ap.parse_args()
+    from gateway.protocol import decode_packet
+    from gateway.simulator import Simulator
+
+    frame = decode_packet(Simulator().packet(0))
+    assert frame is not None
+    msg_size = len(frame.to_msgpack())
+
+    gw_lat, after_read = measure_gateway(args.packets, args.rate)
+    raw_lat = measure_raw(args.packets, args.rate, msg_size)
+    gm, gp = summary(gw_lat)
+    rm, rp = summary(raw_lat)
+    print(f"{args.packets} packets at {args.rate:.0f} Hz, message {msg_size} bytes")
+    print(f"raw Zenoh      : median {rm:6.3f} ms  p99 {rp:6.3f} ms  ({len(raw_lat)} samples)")
+    print(f"gateway (pty->callback): median {gm:6.3f} ms  p99 {gp:6.3f} ms  ({len(gw_lat)} "
+          f"samples)")
+    am, ap99 = summary(after_read)
+    print(f"  of which read returned -> callback: median {am:6.3f} ms  p99 {ap99:6.3f} ms "
+          f"(the rest is the serial device's wake-up)")
+    print(f"ratio gateway/raw: median {gm / rm:.2f}x  p99 {gp / rp:.2f}x")
+    lost = args.packets - len(gw_lat)
+    if lost:
+        print(f"note: {lost} gateway messages not received")
+
+
+if __name__ == "__main__":
+    main()

@@ -9,8 +9,8 @@ detection, so a subscriber that asks for history gets the latest value of every 
 it joins. Congestion control is *drop*: a slow or stuck subscriber loses samples instead of
 stalling the gateway, and everyone else is unaffected. Frames go out at interactive priority.
 They are not sent express: measured with ``bench/latency.py``, batching lets a frame and its
-raw twin share one write and was no slower (median 0.72-0.83 ms against 0.95-1.0 ms express). A queryable answers
-``latest()`` queries from the same last values.
+raw twin share one write and was no slower (median 0.72-0.83 ms against 0.95-1.0 ms express).
+A queryable answers ``latest()`` queries from the same last values.
 
 The session may not be open yet (a client whose router is down retries by itself in the
 background); until it is, the last value of each key is kept and published as soon as it opens.

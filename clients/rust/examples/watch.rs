@@ -1,0 +1,109 @@
+//! The Rust twin of `ifi-watch --json`: prints every message as a JSON line.
+//!
+//!     cargo run --example watch -- --connect tcp/127.0.0.1:7447 [--team N]
+//!         [--frames oi|legacy|extended|status|raw|*] [--count N] [--mode client|peer]
+//!         [--listen EP] [--no-multicast] [--zenoh-config FILE] [--prefix P] [--no-history]
+
+use std::io::Write;
+use std::process::ExitCode;
+
+use ifi_client::{Client, ClientOptions, Topic};
+
+struct Args {
+    opts: ClientOptions,
+    team: Option<u16>,
+    topic: Topic,
+    count: u64,
+    history: bool,
+}
+
+fn parse() -> Result<Args, String> {
+    let mut a = Args {
+        opts: ClientOptions::default(),
+        team: None,
+        topic: Topic::AnyFrame,
+        count: 0,
+        history: true,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut value = |name: &str| it.next().ok_or(format!("{name} needs a value"));
+        match flag.as_str() {
+            "--connect" => a.opts.connect.push(value("--connect")?),
+            "--listen" => a.opts.listen.push(value("--listen")?),
+            "--mode" => a.opts.mode = Some(value("--mode")?),
+            "--no-multicast" => a.opts.multicast = Some(false),
+            "--zenoh-config" => a.opts.config_file = Some(value("--zenoh-config")?.into()),
+            "--prefix" => a.opts.prefix = Some(value("--prefix")?),
+            "--no-history" => a.history = false,
+            "--team" => {
+                let v = value("--team")?;
+                if v != "*" {
+                    a.team = Some(
+                        v.parse()
+                            .map_err(|_| format!("--team: not a number: {v}"))?,
+                    );
+                }
+            }
+            "--frames" => {
+                let v = value("--frames")?;
+                a.topic = Topic::parse(&v).ok_or(format!("--frames: unknown kind {v}"))?;
+            }
+            "--count" => {
+                let v = value("--count")?;
+                a.count = v
+                    .parse()
+                    .map_err(|_| format!("--count: not a number: {v}"))?;
+            }
+            other => return Err(format!("unknown option {other}")),
+        }
+    }
+    Ok(a)
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> ExitCode {
+    let args = match parse() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("watch: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let client = match Client::open(args.opts).await {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("watch: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut sub = match client.subscribe(args.topic, args.team, args.history).await {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("watch: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    eprintln!("watch: subscribed");
+    let stdout = std::io::stdout();
+    let mut n = 0;
+    loop {
+        tokio::select! {
+            msg = sub.recv() => {
+                let Some(msg) = msg else { break };
+                let mut out = stdout.lock();
+                if writeln!(out, "{}", msg.to_json()).and_then(|_| out.flush()).is_err() {
+                    break; // the reader went away
+                }
+                n += 1;
+                if args.count > 0 && n >= args.count {
+                    break;
+                }
+            }
+            _ = tokio::signal::ctrl_c() => break,
+        }
+    }
+    drop(sub);
+    let _ = client.close().await;
+    ExitCode::SUCCESS
+}

@@ -1,0 +1,74 @@
+//! Typed telemetry from ifi-gateway over Eclipse Zenoh, byte-compatible with the Python
+//! gateway and client through the shared contract in `schemas/`.
+//!
+//! - [`messages`]: one type per published message, msgpack as named maps.
+//! - [`decode`]: 26 raw bytes to the same typed frame the Python decoder makes (sans-IO).
+//! - [`client`]: subscribe, query and list gateways over Zenoh.
+//!
+//! ```no_run
+//! # async fn run() -> Result<(), ifi_client::Error> {
+//! use ifi_client::{Client, ClientOptions, Topic};
+//! let client = Client::open(ClientOptions::client("tcp/127.0.0.1:7447")).await?;
+//! let mut sub = client.subscribe(Topic::Status, Some(1234), true).await?;
+//! while let Some(msg) = sub.recv().await {
+//!     println!("{}", msg.to_json());
+//! }
+//! # Ok(()) }
+//! ```
+
+pub mod client;
+pub mod decode;
+pub mod messages;
+
+pub use client::{Client, ClientOptions, Subscription, Topic};
+pub use decode::{decode_packet, DecodeOptions, PacketError, Source};
+pub use messages::{
+    AuxFlags, ExtendedFrame, Frame, FrameKind, Health, JoystickPort, Kind, Leds, LegacyFrame,
+    Message, OiFrame, PacketCounts, RawPacket, StatusFrame,
+};
+
+/// What failed, and on which value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Error {
+    /// A payload that is not the message its key promises.
+    Msgpack { what: &'static str, reason: String },
+    /// A `frame` field naming no known frame kind.
+    UnknownKind { kind: String },
+    /// A frame of one kind where another was expected.
+    KindMismatch {
+        expected: &'static str,
+        found: &'static str,
+    },
+    /// A JSON message that does not fit its type.
+    Json { reason: String },
+    /// Bytes that are not a packet.
+    Packet(PacketError),
+    /// Session options or a config file Zenoh refused.
+    Config { reason: String },
+    /// A Zenoh operation that failed.
+    Zenoh { op: &'static str, reason: String },
+}
+
+impl std::fmt::Display for Error {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Error::Msgpack { what, reason } => write!(f, "not a valid {what} message: {reason}"),
+            Error::UnknownKind { kind } => write!(f, "unknown frame kind {kind:?}"),
+            Error::KindMismatch { expected, found } => {
+                write!(f, "expected a {expected} frame, got {found}")
+            }
+            Error::Json { reason } => write!(f, "bad JSON message: {reason}"),
+            Error::Packet(e) => write!(f, "{e}"),
+            Error::Config { reason } => write!(f, "bad session options: {reason}"),
+            Error::Zenoh { op, reason } => write!(f, "zenoh {op}: {reason}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}
+
+impl From<PacketError> for Error {
+    fn from(e: PacketError) -> Self {
+        Error::Packet(e)
+    }
+}

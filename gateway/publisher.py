@@ -160,11 +160,12 @@ class Publisher:
 
     def put(self, key: str, payload: bytes, express: bool = False) -> None:
         """Publish one message; never blocks on subscribers, never raises for the network."""
-        self._latest[key] = payload
         if self.session is None:
+            self._latest[key] = payload
             return
         if not self._warm:
             self._warm_up()
+        self._latest[key] = payload
         try:
             self._publisher(key, express).put(payload)
             self.published += 1

@@ -1,0 +1,119 @@
+"""Both directions of the contract across languages, with the real Rust crate.
+
+Python gateway -> Zenoh -> Rust client: the Rust `watch` example receives every message of a
+known replayed stream exactly once, with fields equal to the Python client's view of the same
+run. Rust -> Python: frames the Rust decoder builds and encodes decode in Python to the values
+the Python decoder gives for the same packets.
+
+Cargo is required: without it these tests fail (they do not skip).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from conftest import ROOT
+from gwutil import Collector, GatewayProc, client, ep, free_port, router_config, wait_for
+from ifi_client.messages import decode_message
+
+from gateway.output import frame_json_dict
+from gateway.protocol import decode_packet
+from gateway.simulator import FaultInjector, Faults, Simulator
+
+CRATE = ROOT / "clients" / "rust"
+TARGET = Path(os.environ.get("CARGO_TARGET_DIR", CRATE / "target"))
+
+
+@pytest.fixture(scope="module")
+def examples() -> Path:
+    cargo = shutil.which("cargo")
+    assert cargo, "cargo is needed for the cross-language tests (install Rust with rustup)"
+    p = subprocess.run([cargo, "build", "--quiet", "--examples"], cwd=CRATE,
+                       capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return TARGET / "debug" / "examples"
+
+
+def test_rust_encodes_what_python_decodes_to_the_same_values(examples: Path) -> None:
+    rng = random.Random(9)
+    lines, expected = [], []
+    for source in ("rc", "oi"):
+        sim = Simulator(source=source)
+        packets = [sim.packet(i) for i in range(0, 3000, 7)]
+        for _ in range(200):  # arbitrary bytes behind a marker too
+            p = bytearray(rng.randrange(256) for _ in range(26))
+            p[0] = p[1] = 0xFF
+            packets.append(bytes(p))
+        for i, raw in enumerate(packets):
+            f = decode_packet(raw, source == "oi", seq=i * 1_000_003, rx_time_ns=1 << 62 | i)
+            lines.append(f"{source} {raw.hex()} {i * 1_000_003} {1 << 62 | i}")
+            expected.append(f)
+    p = subprocess.run([str(examples / "encode")], input="\n".join(lines) + "\n",
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout.splitlines()
+    assert len(out) == len(expected)
+    for line, want in zip(out, expected):
+        if want is None:  # undefined frame type: Rust refuses it too
+            assert line.startswith("error: undefined frame type"), line
+            continue
+        payload = bytes.fromhex(line)
+        assert decode_message(payload, want.FRAME) == want
+        assert payload == want.to_msgpack()  # and byte for byte
+
+
+def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path) -> None:
+    rng_faults = FaultInjector(Faults(noise=0.03, drop=0.01), seed=2)
+    rc = Simulator(source="rc", team=2468)
+    capture = tmp_path / "match.bin"
+    capture.write_bytes(b"".join(rng_faults.apply(rc.packet(i)) for i in range(240)))
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    watch = None
+    gw = None
+    try:
+        with client(port) as c:
+            py = Collector()
+            c.subscribe("*", callback=py, history=False)
+            watch = subprocess.Popen(
+                [str(examples / "watch"), "--mode", "client", "--connect", ep(port),
+                 "--no-multicast", "--no-history", "--team", "2468"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            assert watch.stderr is not None and "subscribed" in watch.stderr.readline()
+            rust_lines: list[str] = []
+            reader = threading.Thread(
+                target=lambda: rust_lines.extend(iter(watch.stdout.readline, "")), daemon=True)
+            reader.start()
+            time.sleep(0.5)
+            gw = GatewayProc(["--replay", str(capture), "--speed", "8", "--no-multicast",
+                              "--name", "xlang", "--mode", "client", "--connect", ep(port)],
+                             tmp_path / "gw.log")
+            from gateway.decoder import Decoder
+
+            want = [f for f in Decoder().receive_data(capture.read_bytes())
+                    if hasattr(f, "FRAME")]
+            assert len(want) > 200
+            wait_for(lambda: len(py) >= len(want) and len(rust_lines) >= len(want),
+                     timeout=60, what=f"{len(want)} frames on both sides")
+            time.sleep(0.5)  # nothing more may come
+            rust = [json.loads(x) for x in rust_lines]
+            python = [frame_json_dict(f) for f in py.frames()]
+            assert [m["seq"] for m in rust] == [f.seq for f in want]  # each exactly once
+            assert rust == python  # every field, receive times included
+            assert {m["team"] for m in rust} == {2468}
+    finally:
+        if watch is not None:
+            watch.terminate()
+            watch.wait(timeout=10)
+        if gw is not None:
+            gw.stop()
+        router.close()

@@ -1,0 +1,171 @@
+"""``ifi-pty``: a virtual Dashboard port for legacy programs, fed from the gateway over Zenoh.
+
+It subscribes to ``<prefix>/<team>/raw`` and writes the original packets into a
+pseudo-terminal, so a program that only knows how to open a COM port reads the same byte stream
+the OI sends, on any machine on the network, while the gateway keeps the only handle on the
+real port. Packets go out no faster than the real line carries them (26 bytes at 19200 baud,
+13.5 ms), in the order the gateway accepted them. The port is read-only: bytes the program
+writes are read, discarded and counted. When the gateway goes away the port stays open and
+silent; when it comes back, data resumes.
+
+This tool keeps its own handle on the slave side open, so the terminal settings survive the
+program closing and reopening it, and the master never sees a hang-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import tty
+from collections.abc import Sequence
+
+import zenoh
+
+from ifi_client.client import Client
+from ifi_client.messages import RawPacket
+from ifi_client.session import SessionConfigError, add_session_arguments
+
+WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
+QUEUE = 256  # packets waiting to be written; beyond that the oldest go
+
+
+class VirtualPort:
+    """A pseudo-terminal that plays packets at line pace and swallows what is written to it."""
+
+    def __init__(self, link: str | None = None) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.link = link
+        if link:
+            tmp = f"{link}.new"
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, link)
+        self._queue: collections.deque[bytes] = collections.deque(maxlen=QUEUE)
+        self._ready = threading.Condition()
+        self._stop = threading.Event()
+        self.written = 0
+        self.dropped = 0  # no room in the terminal: nobody is reading it
+        self.discarded = 0  # bytes the program wrote to us
+        self._threads = [threading.Thread(target=self._writer, name="pty-writer", daemon=True),
+                         threading.Thread(target=self._reader, name="pty-reader", daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def send(self, packet: bytes) -> None:
+        with self._ready:
+            if len(self._queue) == self._queue.maxlen:
+                self.dropped += 1
+            self._queue.append(packet)
+            self._ready.notify()
+
+    def _writer(self) -> None:
+        next_at = 0.0
+        while not self._stop.is_set():
+            with self._ready:
+                if not self._queue:
+                    self._ready.wait(0.2)
+                    continue
+                packet = self._queue.popleft()
+            delay = next_at - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                return
+            try:
+                os.write(self.master, packet)
+                self.written += 1
+            except BlockingIOError:
+                self.dropped += 1  # the terminal's buffer is full: no program is reading
+            except OSError:
+                return
+            next_at = time.monotonic() + WIRE_TIME_S
+
+    def _reader(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master], [], [], 0.2)
+            if not ready:
+                continue
+            try:
+                data = os.read(self.master, 4096)
+            except BlockingIOError:
+                continue
+            except OSError:
+                return
+            self.discarded += len(data)
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._ready:
+            self._ready.notify_all()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        if self.link and os.path.islink(self.link) and os.readlink(self.link) == self.path:
+            os.unlink(self.link)
+        os.close(self.master)
+        os.close(self._slave)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ifi-pty",
+                                 description="a virtual Dashboard port fed by ifi-gateway")
+    ap.add_argument("--team", default="*", help="team number (default: whichever is sent)")
+    ap.add_argument("--link", metavar="PATH", help="keep a stable symlink to the port here")
+    ap.add_argument("--prefix", default="ifi")
+    add_session_arguments(ap)
+    args = ap.parse_args(argv)
+    if args.team != "*" and not args.team.isdigit():
+        ap.error(f"--team must be a number or *, not {args.team!r}")
+    if args.link and os.path.exists(args.link) and not os.path.islink(args.link):
+        print(f"ifi-pty: error: {args.link} exists and is not a symlink", file=sys.stderr)
+        return 2
+    try:
+        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
+                        multicast=args.multicast, config_file=args.zenoh_config,
+                        prefix=args.prefix)
+    except SessionConfigError as e:
+        print(f"ifi-pty: error: {e}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as e:
+        print(f"ifi-pty: error: cannot open the Zenoh session: "
+              f"{' '.join(str(e).split()).split(' at /')[0]}", file=sys.stderr)
+        return 2
+    try:
+        port = VirtualPort(args.link)
+    except OSError as e:
+        client.close()
+        print(f"ifi-pty: error: cannot create the port: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def on_raw(msg: object) -> None:
+        if isinstance(msg, RawPacket):
+            port.send(msg.raw)
+
+    client.subscribe("raw", team=args.team, callback=on_raw, history=False)
+    where = f"{port.path} (link {args.link})" if args.link else port.path
+    print(where, flush=True)
+    print(f"ifi-pty: serving {args.prefix}/{args.team}/raw on {where}; Ctrl-C to stop",
+          file=sys.stderr, flush=True)
+    try:
+        while not stop.wait(5.0):
+            pass
+    finally:
+        client.close()
+        port.close()
+        print(f"ifi-pty: wrote {port.written} packets, dropped {port.dropped}, discarded "
+              f"{port.discarded} bytes written by the program", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

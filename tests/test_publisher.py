@@ -1,0 +1,66 @@
+"""The publisher against real loopback Zenoh sessions: each put arrives once, and values
+decoded before the session opened are published the moment it does."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+from gwutil import ep, free_port, wait_for
+from ifi_client.session import SessionOptions
+
+from gateway.publisher import Publisher
+
+
+def _listener(port: int, got: list) -> zenoh.Session:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    s = zenoh.open(c)
+    s.declare_subscriber("t/**", lambda x: got.append((str(x.key_expr), x.payload.to_bytes())))
+    return s
+
+
+def test_first_put_arrives_exactly_once_and_latest_answers_queries() -> None:
+    port = free_port()
+    stop = threading.Event()
+    pub = Publisher(SessionOptions(mode="peer", listen=[ep(port)], multicast=False,
+                                   timestamping=True), "t", "gw", stop)
+    pub.open()
+    got: list = []
+    sub = _listener(port, got)
+    try:
+        time.sleep(0.5)
+        pub.put("t/1/status", b"one")
+        pub.put("t/1/legacy", b"two")
+        wait_for(lambda: len(got) >= 2, what="two samples")
+        time.sleep(0.3)
+        assert got == [("t/1/status", b"one"), ("t/1/legacy", b"two")]
+        replies = [r.ok.payload.to_bytes() for r in sub.get("t/1/status") if r.ok]
+        assert replies == [b"one"]
+    finally:
+        sub.close()
+        pub.close()
+
+
+def test_values_from_before_the_session_opened_are_published_once_it_does() -> None:
+    port = free_port()
+    stop = threading.Event()
+    pub = Publisher(SessionOptions(mode="peer", listen=[ep(port)], multicast=False,
+                                   timestamping=True), "t", "gw", stop)
+    pub.put("t/1/status", b"early")  # no session yet: kept
+    pub.put("t/1/status", b"latest")
+    pub.open()
+    got: list = []
+    sub = _listener(port, got)
+    try:
+        time.sleep(0.5)
+        pub.put("t/1/legacy", b"now")
+        wait_for(lambda: len(got) >= 2, what="warm-up and the new sample")
+        time.sleep(0.3)
+        assert got == [("t/1/status", b"latest"), ("t/1/legacy", b"now")]
+    finally:
+        sub.close()
+        pub.close()

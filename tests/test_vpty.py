@@ -1,0 +1,65 @@
+"""ifi-pty: a legacy program opens the virtual port with pyserial at 19200 8N1 and reads
+exactly the packets the gateway published, in order, while other subscribers keep theirs."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import serial
+import zenoh
+from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
+from ifi_client.messages import Frame
+
+from gateway.decoder import Decoder
+from gateway.simulator import FaultInjector, Faults, Simulator
+
+
+def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> None:
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    link = tmp_path / "ttyIFI0"
+    vpty = subprocess.Popen([sys.executable, "-m", "ifi_client.vpty", "--link", str(link),
+                             "--mode", "client", "--connect", ep(port), "--no-multicast"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    gw = None
+    try:
+        assert vpty.stdout is not None
+        printed = vpty.stdout.readline().strip()
+        assert printed.startswith("/dev/pts/") and str(link) in printed
+        ser = serial.Serial(str(link), 19200, bytesize=8, parity="N", stopbits=1, timeout=0.2)
+        with client(port) as c:
+            other = Collector()  # another tool subscribed at the same time
+            c.subscribe("raw", callback=other, history=False)
+            time.sleep(0.5)
+            inj = FaultInjector(Faults(noise=0.05), seed=3)
+            capture = tmp_path / "cap.bin"
+            capture.write_bytes(b"".join(inj.apply(Simulator().packet(i)) for i in range(120)))
+            gw = GatewayProc(["--replay", str(capture), "--speed", "2", "--no-multicast",
+                              "--name", "src", "--mode", "client", "--connect", ep(port)],
+                             tmp_path / "gw.log")
+            ser.write(b"AT\r\n" * 5)  # a legacy program poking the port: ignored
+            got = bytearray()
+            deadline = time.monotonic() + 30
+            while len(got) < 120 * 26 and time.monotonic() < deadline:
+                got += ser.read(4096)
+            wait_for(lambda: len(other) >= 120, what="the other subscriber's packets")
+            published = [m.raw for m in other.items]
+        d = Decoder()
+        frames = [f.raw for f in d.receive_data(bytes(got)) + d.end_of_stream()
+                  if isinstance(f, Frame)]
+        assert frames == published
+        assert bytes(got) == b"".join(published)  # the original bytes, nothing else
+        ser.close()
+    finally:
+        if gw is not None:
+            gw.stop()
+        vpty.send_signal(signal.SIGTERM)
+        _, err = vpty.communicate(timeout=10)
+        router.close()
+    assert vpty.returncode == 0, err
+    assert "discarded 20 bytes written by the program" in err
+    assert not link.exists()

@@ -48,11 +48,27 @@ def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> 
                 got += ser.read(4096)
             wait_for(lambda: len(other) >= 120, what="the other subscriber's packets")
             published = [m.raw for m in other.items]
-        d = Decoder()
-        frames = [f.raw for f in d.receive_data(bytes(got)) + d.end_of_stream()
-                  if isinstance(f, Frame)]
-        assert frames == published
-        assert bytes(got) == b"".join(published)  # the original bytes, nothing else
+            d = Decoder()
+            frames = [f.raw for f in d.receive_data(bytes(got)) + d.end_of_stream()
+                      if isinstance(f, Frame)]
+            assert frames == published
+            assert bytes(got) == b"".join(published)  # the original bytes, nothing else
+
+            # The gateway goes away: the port stays open and silent.
+            gw.stop()
+            assert ser.read(4096) + ser.read(4096) == b""
+            assert ser.is_open and vpty.poll() is None
+            # It comes back: data resumes.
+            other.items.clear()
+            gw = GatewayProc(["--replay", str(capture), "--speed", "4", "--no-multicast",
+                              "--name", "src2", "--mode", "client", "--connect", ep(port)],
+                             tmp_path / "gw2.log")
+            again = bytearray()
+            deadline = time.monotonic() + 30
+            while len(again) < 120 * 26 and time.monotonic() < deadline:
+                again += ser.read(4096)
+            wait_for(lambda: len(other) >= 120, what="the second run's packets")
+            assert bytes(again) == b"".join(m.raw for m in other.items)
         ser.close()
     finally:
         if gw is not None:

@@ -117,3 +117,34 @@ def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path
         if gw is not None:
             gw.stop()
         router.close()
+
+
+def test_rust_latest_gateways_and_health_against_the_python_gateway(examples: Path,
+                                                                    tmp_path: Path) -> None:
+    port = free_port()
+    gw = GatewayProc(["--simulate", "--team", "1357", "--no-multicast", "--name", "rs-gw",
+                      "--listen", ep(port)], tmp_path / "gw.log")
+    try:
+        with client(port) as c:
+            wait_for(lambda: "rs-gw" in c.gateways(timeout=0.5), what="gateway")
+            wait_for(lambda: c.latest("status", 1357, timeout=0.5) is not None, what="status")
+
+            def rust(*args: str) -> object:
+                p = subprocess.run([str(examples / "watch"), "--mode", "client", "--connect",
+                                    ep(port), "--no-multicast", *args], capture_output=True,
+                                   text=True, timeout=60)
+                assert p.returncode == 0, p.stderr
+                return json.loads(p.stdout)
+
+            assert rust("--gateways") == ["rs-gw"]
+            h = wait_for(lambda: (x := rust("--health", "rs-gw")) and x["team"] == 1357 and x,
+                         what="a health message after the first lock")  # health: once a second
+            assert isinstance(h, dict) and h["name"] == "rs-gw"
+            assert h["source"] == "simulate:rc" and h["detected_mode"] == "rc"
+            st = rust("--latest", "status", "--team", "1357")
+            assert isinstance(st, dict) and st["frame"] == "status" and st["team"] == 1357
+            py = c.latest("status", 1357)
+            assert py is not None and abs(py.seq - st["seq"]) <= 30  # both recent: 38 a second
+            assert rust("--latest", "status", "--team", "999") is None
+    finally:
+        gw.stop()

@@ -3,11 +3,16 @@
 //!     cargo run --example watch -- --connect tcp/127.0.0.1:7447 [--team N]
 //!         [--frames oi|legacy|extended|status|raw|*] [--count N] [--mode client|peer]
 //!         [--listen EP] [--no-multicast] [--zenoh-config FILE] [--prefix P] [--no-history]
+//!
+//! One-shot queries instead of a subscription, each printing one JSON line:
+//!     --gateways                  the names of the gateways alive now
+//!     --health NAME               a gateway's latest health message
+//!     --latest KIND --team N      the current value of a frame kind
 
 use std::io::Write;
 use std::process::ExitCode;
 
-use ifi_client::{Client, ClientOptions, Topic};
+use ifi_client::{Client, ClientOptions, FrameKind, Message, Topic};
 
 struct Args {
     opts: ClientOptions,
@@ -15,6 +20,13 @@ struct Args {
     topic: Topic,
     count: u64,
     history: bool,
+    query: Option<Query>,
+}
+
+enum Query {
+    Gateways,
+    Health(String),
+    Latest(FrameKind),
 }
 
 fn parse() -> Result<Args, String> {
@@ -24,6 +36,7 @@ fn parse() -> Result<Args, String> {
         topic: Topic::AnyFrame,
         count: 0,
         history: true,
+        query: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -55,6 +68,13 @@ fn parse() -> Result<Args, String> {
                     .parse()
                     .map_err(|_| format!("--count: not a number: {v}"))?;
             }
+            "--gateways" => a.query = Some(Query::Gateways),
+            "--health" => a.query = Some(Query::Health(value("--health")?)),
+            "--latest" => {
+                let v = value("--latest")?;
+                let kind = FrameKind::parse(&v).ok_or(format!("--latest: unknown kind {v}"))?;
+                a.query = Some(Query::Latest(kind));
+            }
             other => return Err(format!("unknown option {other}")),
         }
     }
@@ -77,6 +97,40 @@ async fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(query) = args.query {
+        let out = match query {
+            Query::Gateways => client
+                .gateways()
+                .await
+                .map(|names| serde_json::json!(names)),
+            Query::Health(name) => client.health(&name).await.map(|h| {
+                h.map_or(serde_json::Value::Null, |h| {
+                    Message::Health(Box::new(h)).to_json()
+                })
+            }),
+            Query::Latest(kind) => match args.team {
+                Some(team) => client
+                    .latest(kind, team)
+                    .await
+                    .map(|m| m.map_or(serde_json::Value::Null, |m| m.to_json())),
+                None => {
+                    eprintln!("watch: error: --latest needs --team");
+                    return ExitCode::from(2);
+                }
+            },
+        };
+        let _ = client.close().await;
+        return match out {
+            Ok(v) => {
+                println!("{v}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("watch: error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let mut sub = match client.subscribe(args.topic, args.team, args.history).await {
         Ok(s) => s,
         Err(e) => {

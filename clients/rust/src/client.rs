@@ -152,6 +152,14 @@ impl Subscription {
             .flatten()
     }
 
+    /// The subscription as an async stream of messages.
+    pub fn into_stream(self) -> impl futures::Stream<Item = Message> {
+        futures::stream::unfold(self, |mut sub| async move {
+            let msg = sub.recv().await?;
+            Some((msg, sub))
+        })
+    }
+
     /// Messages lost because the receiver fell more than 1024 behind.
     pub fn dropped(&self) -> u64 {
         self.stats.dropped.load(Ordering::Relaxed)

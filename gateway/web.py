@@ -21,11 +21,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import zenoh
 from aiohttp import web
-from ifi_client.client import Client
+from ifi_client.client import Client, client_for_tool
 from ifi_client.messages import Frame, Health, Message, StatusFrame
-from ifi_client.session import SessionConfigError, add_session_arguments
+from ifi_client.session import add_session_arguments
 
 STATIC = Path(__file__).with_name("web_static")
 BATTERY_HISTORY_S = 300.0
@@ -175,17 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.team != "*" and not args.team.isdigit():
         ap.error(f"--team must be a number or *, not {args.team!r}")
-    try:
-        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
-                        multicast=args.multicast, config_file=args.zenoh_config,
-                        prefix=args.prefix)
-    except SessionConfigError as e:
-        print(f"ifi-web: error: {e}", file=sys.stderr)
-        return 2
-    except zenoh.ZError as e:
-        print(f"ifi-web: error: cannot open the Zenoh session: "
-              f"{' '.join(str(e).split()).split(' at /')[0]}", file=sys.stderr)
-        return 2
+    client = client_for_tool("ifi-web", args)
     try:
         asyncio.run(serve(args, client))
     except SystemExit as e:

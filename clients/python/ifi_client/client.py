@@ -14,6 +14,7 @@ start later are found by themselves.
 from __future__ import annotations
 
 import collections
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -22,7 +23,7 @@ import zenoh
 import zenoh.ext
 
 from ifi_client.messages import FRAME_KINDS, Health, Message, MessageError, decode_message
-from ifi_client.session import SessionOptions
+from ifi_client.session import SessionConfigError, SessionOptions
 
 KINDS = (*FRAME_KINDS, "raw")
 DEFAULT_QUEUE = 1024
@@ -200,3 +201,18 @@ class Client:
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
         self._subs.append(sub)
         return sub
+
+
+def client_for_tool(prog: str, args: Any) -> Client:
+    """The Client a command-line tool asked for with the shared session options and
+    ``--prefix``; a bad option or an unreachable router is one line on stderr and exit 2."""
+    try:
+        return Client(mode=args.mode, connect=args.connect, listen=args.listen,
+                      multicast=args.multicast, config_file=args.zenoh_config,
+                      prefix=args.prefix)
+    except SessionConfigError as e:
+        reason = str(e)
+    except zenoh.ZError as e:
+        reason = "cannot open the Zenoh session: " + " ".join(str(e).split()).split(" at /")[0]
+    print(f"{prog}: error: {reason}", file=sys.stderr)
+    raise SystemExit(2)

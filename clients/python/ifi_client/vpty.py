@@ -25,11 +25,9 @@ import time
 import tty
 from collections.abc import Sequence
 
-import zenoh
-
-from ifi_client.client import Client
+from ifi_client.client import client_for_tool
 from ifi_client.messages import RawPacket
-from ifi_client.session import SessionConfigError, add_session_arguments
+from ifi_client.session import add_session_arguments
 
 WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
 QUEUE = 256  # packets waiting to be written; beyond that the oldest go
@@ -126,17 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.link and os.path.exists(args.link) and not os.path.islink(args.link):
         print(f"ifi-pty: error: {args.link} exists and is not a symlink", file=sys.stderr)
         return 2
-    try:
-        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
-                        multicast=args.multicast, config_file=args.zenoh_config,
-                        prefix=args.prefix)
-    except SessionConfigError as e:
-        print(f"ifi-pty: error: {e}", file=sys.stderr)
-        return 2
-    except zenoh.ZError as e:
-        print(f"ifi-pty: error: cannot open the Zenoh session: "
-              f"{' '.join(str(e).split()).split(' at /')[0]}", file=sys.stderr)
-        return 2
+    client = client_for_tool("ifi-pty", args)
     try:
         port = VirtualPort(args.link)
     except OSError as e:

@@ -14,9 +14,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-import zenoh
-
-from ifi_client.client import Client
+from ifi_client.client import Client, client_for_tool
 from ifi_client.messages import (
     ExtendedFrame,
     Frame,
@@ -26,7 +24,7 @@ from ifi_client.messages import (
     OiFrame,
     StatusFrame,
 )
-from ifi_client.session import SessionConfigError, add_session_arguments
+from ifi_client.session import add_session_arguments
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
@@ -157,17 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.team != "*" and not args.team.isdigit():
         ap.error(f"--team must be a number or *, not {args.team!r}")
-    try:
-        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
-                        multicast=args.multicast, config_file=args.zenoh_config,
-                        prefix=args.prefix)
-    except SessionConfigError as e:
-        print(f"ifi-watch: error: {e}", file=sys.stderr)
-        return 2
-    except zenoh.ZError as e:
-        print(f"ifi-watch: error: cannot open the Zenoh session: "
-              f"{' '.join(str(e).split()).split(' at /')[0]}", file=sys.stderr)
-        return 2
+    client = client_for_tool("ifi-watch", args)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

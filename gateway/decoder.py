@@ -24,10 +24,12 @@ is in one of two states:
   the lock and hunting resumes from the byte after the start of the last accepted packet, since
   a dropped byte may have made that packet's tail the start of the next one.
 
-Bytes are accounted exactly: ``bytes_in == 26 * packets + bytes_discarded - bytes_shared +
-pending`` where ``bytes_shared`` counts bytes that ended up in two accepted packets (a packet
-that began inside a damaged one). Memory is bounded: at most ``RESOLVE_PACKETS + 1`` packets'
-worth of bytes is kept between calls.
+Bytes are accounted exactly: ``bytes_in == 26 * (packets + held) + bytes_discarded -
+bytes_shared + pending`` where ``held`` counts accepted packets an ``auto`` stream still holds
+while it detects the mode, and ``bytes_shared`` counts bytes that ended up in two accepted
+packets (a packet that began inside a damaged one). Memory is bounded: between calls the
+decoder keeps at most a few hundred bytes (the rival window plus the longest comparison, or
+the backfill window) and at most ``DETECT_PACKETS`` held packets.
 
 The source mode: ``rc`` and ``oi`` are fixed; ``auto`` holds the first accepted packets until
 the frame-type bits either change (RC: three interlaced frames) or stay constant for
@@ -172,6 +174,11 @@ class Decoder:
         """Bytes received but not yet accounted as framed or discarded."""
         return len(self._buf) - self._acct
 
+    @property
+    def held(self) -> int:
+        """Accepted packets an ``auto`` stream holds until the mode is detected."""
+        return len(self._held)
+
     def receive_data(
         self, data: bytes | bytearray | memoryview, rx_time_ns: int = 0
     ) -> list[Frame | Event]:
@@ -209,7 +216,15 @@ class Decoder:
         if self._held:
             types = {frame_type(r) for _, r, _ in self._held}
             self._decide("oi" if len(types) == 1 and len(self._held) >= 3 else "rc", events)
+        # Nothing more is coming: drop what is left, and the lock with it, so bytes fed after
+        # this start afresh instead of completing a packet that was already given up on.
         self._discard_to(len(self._buf), events)
+        self._base += len(self._buf)
+        self._buf.clear()
+        self._pos = self._acct = 0
+        self._last_start = -1
+        self._locked = False
+        self._chunk_ends.clear()
         return events
 
     def reset(self) -> list:
@@ -244,6 +259,10 @@ class Decoder:
         scale = self.battery_scale
         counts = self.stats.packets
         start = q = self._last_start + PACKET_SIZE
+        # Packets that were already complete before this chunk (bytes held back while a lock
+        # was being proven) keep the time their last byte arrived.
+        ends = self._chunk_ends
+        earlier_end = ends[-2][0] - self._base if len(ends) > 1 else -1
         reason = ""
         while q + PACKET_SIZE <= n:
             if buf[q] != 0xFF or buf[q + 1] != 0xFF:
@@ -259,8 +278,9 @@ class Decoder:
                 reason = "frame type"
             else:
                 last_pn = buf[q + PACKET_NUMBER_OFFSET]
+                t = rx_time_ns if q + PACKET_SIZE > earlier_end else self._time_at(q + PACKET_SIZE)
                 if holding:
-                    self._accept(q, events, rx_time_ns)
+                    self._accept(q, events, t)
                     holding = self.detected is None
                     is_oi = self.detected == "oi"
                     oi_type = self._oi_type
@@ -269,10 +289,10 @@ class Decoder:
                     raw = bytes(buf[q:q + PACKET_SIZE])
                     seq = self.next_seq
                     self.next_seq = seq + 1
-                    frame = decode_packet(raw, is_oi, seq, rx_time_ns, scale)
+                    frame = decode_packet(raw, is_oi, seq, t, scale)
                     if frame is None:
                         counts["undefined"] += 1
-                        events.append(UndefinedFrameReceived(seq, team, raw, rx_time_ns))
+                        events.append(UndefinedFrameReceived(seq, team, raw, t))
                     else:
                         counts[frame.FRAME] += 1
                         events.append(frame)

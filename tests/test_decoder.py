@@ -37,7 +37,8 @@ def decode_all(data: bytes, chunk: int | None = None, source: str = "auto") -> l
 
 def check_accounting(d: Decoder) -> None:
     s = d.stats
-    assert s.bytes_in == 26 * s.packets_total + s.bytes_discarded - s.bytes_shared + d.pending
+    assert s.bytes_in == (26 * (s.packets_total + d.held) + s.bytes_discarded - s.bytes_shared
+                          + d.pending)
 
 
 @pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
@@ -67,6 +68,40 @@ def test_seq_and_rx_time_stamped() -> None:
     assert [f.seq for f in frames] == list(range(8))
     # The first three were proven together as the chain arrived; each keeps its own read time.
     assert [f.rx_time_ns for f in frames] == [1000 + i for i in range(8)]
+
+
+def test_every_frame_keeps_the_time_its_last_byte_arrived() -> None:
+    # A rival phase makes the lock wait for more packets; those already complete must keep
+    # their own read times, not the time of the chunk that finally settled the lock.
+    for sim in (RC, OI):
+        packets = _trap_phase_one(sim, 2)
+        d = Decoder()
+        out: list = []
+        for i, p in enumerate(packets[1:], start=1):
+            out += d.receive_data(p, rx_time_ns=1000 * i)
+        frames = [f for f in out if isinstance(f, Frame)]
+        assert len(frames) == len(packets) - 1
+        assert [f.rx_time_ns for f in frames] == [1000 * (i + 1) for i in range(len(frames))]
+
+
+def test_held_packets_are_accounted() -> None:
+    d = Decoder()
+    d.receive_data(OI.stream(5))  # five constant-type packets: not yet enough to say OI
+    assert d.held == 5 and d.detected is None
+    check_accounting(d)
+    d.receive_data(OI.packet(5))
+    assert d.held == 0 and d.detected == "oi"
+    check_accounting(d)
+
+
+def test_end_of_stream_then_more_bytes_starts_afresh() -> None:
+    d = Decoder(source="rc")
+    out = feed(d, RC.stream(5) + RC.packet(5)[:10], 26) + d.end_of_stream()
+    assert not d.locked
+    out += feed(d, b"".join(RC.packet(i) for i in range(6, 12)), 26) + d.end_of_stream()
+    assert frames_of(out) == [RC.packet(i) for i in range(5)] + [RC.packet(i)
+                                                                 for i in range(6, 12)]
+    check_accounting(d)
 
 
 # -- the named resync traps --------------------------------------------------------------------

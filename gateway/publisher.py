@@ -38,8 +38,8 @@ WAIT_BEFORE_DROP_US = 50
 _WAIT_KEY = "transport/link/tx/queue/congestion_control/drop/wait_before_drop"
 
 
-# Express samples travel one per batch; a burst (a resync releases up to 8 packets, 16
-# samples, at once) needs more than Zenoh's default 2 batches of queue.
+# A burst (a resync releases up to 8 packets, 16 samples, at once) and a stuck subscriber's
+# full socket need more than Zenoh's default 2 batches of queue at the frames' priority.
 QUEUE_BATCHES = 16
 _QUEUE_KEY = "transport/link/tx/queue/size/interactive_high"
 
@@ -139,27 +139,28 @@ class Publisher:
 
     # -- publishing ---------------------------------------------------------------------------
 
-    def _publisher(self, key: str, express: bool) -> Any:
+    def _publisher(self, key: str) -> Any:
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None and self.session is not None:
+                    live = not key.endswith("/health")
                     pub = zenoh.ext.declare_advanced_publisher(
                         self.session, key,
                         encoding=MSGPACK_ENCODING,
                         congestion_control=zenoh.CongestionControl.DROP,
-                        priority=zenoh.Priority.INTERACTIVE_HIGH if express else
+                        priority=zenoh.Priority.INTERACTIVE_HIGH if live else
                         zenoh.Priority.DATA,
-                        express=express,
                         cache=zenoh.ext.CacheConfig(max_samples=1),
                         publisher_detection=True,
                     )
                     self._pubs[key] = pub
         return pub
 
-    def put(self, key: str, payload: bytes, express: bool = False) -> None:
-        """Publish one message; never blocks on subscribers, never raises for the network."""
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish one message; never blocks on subscribers, never raises for the network.
+        Frames and raw packets go at interactive priority, health at data priority."""
         if self.session is None:
             self._latest[key] = payload
             return
@@ -167,7 +168,7 @@ class Publisher:
             self._warm_up()
         self._latest[key] = payload
         try:
-            self._publisher(key, express).put(payload)
+            self._publisher(key).put(payload)
             self.published += 1
         except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
             if self.error != _one_line(e):
@@ -179,7 +180,7 @@ class Publisher:
         joiners and caches start from the latest values."""
         self._warm = True
         for key, payload in list(self._latest.items()):
-            self.put(key, payload, express=not key.endswith("/health"))
+            self.put(key, payload)
 
     def _on_query(self, query: zenoh.Query) -> None:
         for key, payload in list(self._latest.items()):

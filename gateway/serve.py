@@ -223,7 +223,7 @@ class Gateway:
         key = f"{self.prefix}/gateway/{self.publisher.name}/health"
         while True:
             try:
-                self.publisher.put(key, self.health().to_msgpack(), express=False)
+                self.publisher.put(key, self.health().to_msgpack())
             except Exception:
                 log.exception("unexpected error publishing health; continuing")
             if self.stop.wait(1.0):

@@ -119,6 +119,9 @@ def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
         assert isinstance(msg, StatusFrame)
         assert without_time(msg.to_dict()) == without_time(last_status.to_dict())
         print(f"late joiner waited {waited * 1000:.1f} ms")
+        every = late.subscribe("*", team=1234)  # a wildcard gets the latest of every key
+        kinds = {m.FRAME for m in (every.get(timeout=3) for _ in range(3)) if m is not None}
+        assert kinds == {"legacy", "extended", "status"}
         q = late.latest("status", 1234)
         assert isinstance(q, StatusFrame) and q.seq == last_status.seq
         assert late.gateways() == ["test-gw"]

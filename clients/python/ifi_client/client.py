@@ -148,7 +148,9 @@ class Client:
         if history:
             sub._sub = zenoh.ext.declare_advanced_subscriber(
                 self.session, key, on_sample,
-                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+                # Every gateway key caches its last sample; no max_samples here, which would cap
+                # the reply to a wildcard query as a whole and lose keys.
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
         else:
             sub._sub = self.session.declare_subscriber(key, on_sample)
         self._subs.append(sub)
@@ -198,7 +200,7 @@ class Client:
 
         sub._sub = zenoh.ext.declare_advanced_subscriber(
             self.session, f"{self.prefix}/gateway/{name}/health", on_sample,
-            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
         self._subs.append(sub)
         return sub
 

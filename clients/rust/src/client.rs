@@ -305,7 +305,7 @@ impl Client {
         }
     }
 
-    /// The current value of a frame kind (or raw) for a team, by query.
+    /// The current value of a frame kind for a team, by query.
     pub async fn latest(&self, kind: FrameKind, team: u16) -> Result<Option<Message>, Error> {
         let key = format!("{}/{}/{}", self.prefix, team, kind.as_str());
         self.query_one(&key, Kind::Frame(kind)).await

@@ -127,6 +127,7 @@ class Gateway:
         self.bytes_read = 0
         self.teams_seen: set[int] = set()
         self._rates: collections.deque[tuple[float, dict[str, int]]] = collections.deque()
+        self._ended = False
 
     # -- the reader thread ---------------------------------------------------------------------
 
@@ -147,6 +148,11 @@ class Gateway:
 
     def _step(self) -> None:
         t, data = self.source.read()
+        if self.source.state == "finished" and not self._ended:
+            # A replay ended: nothing more will complete what the decoder holds back.
+            self._ended = True
+            self._handle(self.decoder.end_of_stream())
+            return
         if data is None:
             if self.recorder is not None:
                 self.recorder.write(t, b"")
@@ -158,6 +164,9 @@ class Gateway:
             items = self.decoder.receive_data(data, t)
         else:
             return
+        self._handle(items)
+
+    def _handle(self, items: list) -> None:
         for item in items:
             if isinstance(item, Frame):
                 self.publish_frame(item)

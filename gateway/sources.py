@@ -13,6 +13,7 @@ import errno
 import logging
 import os
 import select
+import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -190,7 +191,7 @@ class ReplaySource(Source):
         except (CaptureError, OSError) as e:
             raise SourceError(str(e)) from None
         self._items = self._iter()
-        self._origin = time.monotonic()
+        self._origin: float | None = None  # set on the first read, after any start-up wait
         self._first_t: int | None = None
         self._n = 0
 
@@ -224,6 +225,8 @@ class ReplaySource(Source):
         if not data:
             self._first_t, self._n, self._origin = None, 0, time.monotonic()
             return time.time_ns(), None
+        if self._origin is None:
+            self._origin = time.monotonic()
         if self.speed > 0:
             if t is None:
                 self._n += 1
@@ -240,7 +243,7 @@ class ReplaySource(Source):
 
 def default_name(source: Source) -> str:
     """Host plus device, readable and unique per port: ``robot-pc-ttyUSB0``."""
-    host = os.uname().nodename.split(".")[0] or "host"
+    host = socket.gethostname().split(".")[0] or "host"
     if isinstance(source, SerialSource):
         dev = source.url.rstrip("/").split("/")[-1].split(":")[-1] or "serial"
     elif isinstance(source, SimulatorSource):

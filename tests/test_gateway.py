@@ -446,3 +446,21 @@ def test_ifi_watch_json_lines(tmp_path, procs) -> None:
     assert len(msgs) == 6
     assert {m["frame"] for m in msgs} <= {"legacy", "extended", "status"}
     assert all(len(m["raw"]) == 52 and m["team"] == 1234 for m in msgs)
+
+
+def test_a_replay_that_ends_publishes_what_the_decoder_held(tmp_path, router, procs) -> None:
+    # Five OI packets: too few for the mode to be settled before the capture ends.
+    capture = tmp_path / "short.bin"
+    oi = Simulator(source="oi")
+    capture.write_bytes(oi.stream(5))
+    with client(router) as c:
+        got = Collector()
+        c.subscribe("*", callback=got, history=False)
+        time.sleep(0.3)
+        start(procs, tmp_path, serve_args("--replay", str(capture), connect=router))
+        wait_for(lambda: len(got) >= 5, what="the five held frames")
+        assert [f.raw for f in got.frames()] == [oi.packet(i) for i in range(5)]
+        assert {f.FRAME for f in got.frames()} == {"oi"}
+        h = wait_for(lambda: (x := c.health("test-gw")) is not None
+                     and x.source_state == "finished" and x, what="health: finished")
+        assert h.packets["oi"] == 5

@@ -157,7 +157,10 @@ class Client:
         return sub
 
     def latest(self, frame: str, team: int | str = "*", timeout: float = 2.0) -> Message | None:
-        """The current value of one frame kind by query, or None if no gateway answered."""
+        """The current value of one frame kind (or ``raw``) by query, or None if no gateway
+        answered. With ``team="*"``, the first team to answer."""
+        if frame not in KINDS:
+            raise ValueError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
         for reply in self.session.get(self.key(frame, team), timeout=timeout):
             if reply.ok is not None:
                 kind = str(reply.ok.key_expr).rsplit("/", 1)[-1]

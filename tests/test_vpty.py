@@ -3,6 +3,7 @@ exactly the packets the gateway published, in order, while other subscribers kee
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -79,3 +80,31 @@ def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> 
     assert vpty.returncode == 0, err
     assert "discarded 20 bytes written by the program" in err
     assert not link.exists()
+
+
+def test_unread_packets_go_stale_whole_not_torn() -> None:
+    from ifi_client.vpty import MAX_BACKLOG, VirtualPort
+
+    port = VirtualPort()
+    try:
+        sim = Simulator()
+        sent = [sim.packet(i) for i in range(200)]
+        for p in sent:  # nobody reads for ~3 s of packets
+            port.send(p)
+        wait_for(lambda: port.written >= 200, timeout=20, what="the writer")
+        # A program that opens the port without flushing it (pyserial flushes on open).
+        fd = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+        waiting = b""
+        try:
+            while chunk := os.read(fd, 100_000):
+                waiting += chunk
+        except BlockingIOError:
+            pass
+        finally:
+            os.close(fd)
+        assert 0 < len(waiting) <= MAX_BACKLOG
+        assert len(waiting) % 26 == 0  # whole packets only
+        chunks = [waiting[i:i + 26] for i in range(0, len(waiting), 26)]
+        assert chunks == sent[-len(chunks):]  # the newest ones, in order
+    finally:
+        port.close()

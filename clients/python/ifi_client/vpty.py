@@ -15,11 +15,14 @@ program closing and reopening it, and the master never sees a hang-up.
 from __future__ import annotations
 
 import argparse
+import array
 import collections
+import fcntl
 import os
 import select
 import signal
 import sys
+import termios
 import threading
 import time
 import tty
@@ -31,6 +34,7 @@ from ifi_client.session import add_session_arguments
 
 WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
 QUEUE = 256  # packets waiting to be written; beyond that the oldest go
+MAX_BACKLOG = 40 * 26  # a second of packets unread by the program; older ones are dropped
 
 
 class VirtualPort:
@@ -66,6 +70,24 @@ class VirtualPort:
             self._queue.append(packet)
             self._ready.notify()
 
+    def _backlog(self) -> int:
+        """Bytes written to the port that no program has read yet."""
+        buf = array.array("i", [0])
+        fcntl.ioctl(self._slave, termios.FIONREAD, buf)
+        return buf[0]
+
+    def _write_all(self, packet: bytes) -> bool:
+        view = memoryview(packet)
+        deadline = time.monotonic() + 0.5
+        while view:
+            try:
+                view = view[os.write(self.master, view):]
+            except BlockingIOError:
+                if time.monotonic() > deadline or self._stop.is_set():
+                    return False
+                select.select([], [self.master], [], 0.05)
+        return True
+
     def _writer(self) -> None:
         next_at = 0.0
         while not self._stop.is_set():
@@ -78,10 +100,17 @@ class VirtualPort:
             if delay > 0 and self._stop.wait(delay):
                 return
             try:
-                os.write(self.master, packet)
-                self.written += 1
-            except BlockingIOError:
-                self.dropped += 1  # the terminal's buffer is full: no program is reading
+                backlog = self._backlog()
+                if backlog + len(packet) > MAX_BACKLOG:
+                    # Nobody has read for a second: what waits is stale. Drop it (whole
+                    # packets only: every write below completes), so a program that opens
+                    # the port later starts on current data.
+                    termios.tcflush(self._slave, termios.TCIFLUSH)
+                    self.dropped += backlog // len(packet)
+                if self._write_all(packet):
+                    self.written += 1
+                else:
+                    self.dropped += 1
             except OSError:
                 return
             next_at = time.monotonic() + WIRE_TIME_S

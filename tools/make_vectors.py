@@ -261,6 +261,11 @@ def invalid() -> None:
     good = decode_packet(Simulator().packet(0), False)
     assert good is not None
     d = good.to_dict()
+    legacy_frame = decode_packet(Simulator().packet(2), False)
+    extended_frame = decode_packet(Simulator().packet(1), False)
+    assert legacy_frame is not None and extended_frame is not None
+    legacy, extended = legacy_frame.to_dict(), extended_frame.to_dict()
+    health = json.loads((OUT / "health.json").read_text())["cases"][0]["message"]
 
     def variant(**changes: Any) -> str:
         v = dict(d)
@@ -282,6 +287,25 @@ def invalid() -> None:
          "note": "a status frame where a legacy one was expected"},
         {"name": "leds-missing-key", "kind": "status",
          "msgpack": variant(leds={k: v for k, v in d["leds"].items() if k != "switch3"})},
+        {"name": "team-out-of-range", "kind": "status", "msgpack": variant(team=5000)},
+        {"name": "channel-out-of-range", "kind": "status", "msgpack": variant(channel=64)},
+        {"name": "byte-out-of-range", "kind": "status", "msgpack": variant(led1=256)},
+        {"name": "raw-wrong-length", "kind": "status", "msgpack": variant(raw=b"\xff\xff")},
+        {"name": "moding-disagrees-with-ctrl", "kind": "status",
+         "msgpack": variant(moding_a=0)},
+        {"name": "missing-moding", "kind": "status", "msgpack": variant(moding_c=None)},
+        {"name": "pwm-too-short", "kind": "legacy",
+         "msgpack": msgpack.packb({**legacy, "pwm": [1, 2]}, use_bin_type=True).hex()},
+        {"name": "breaker-number-out-of-range", "kind": "extended",
+         "msgpack": msgpack.packb({**extended, "breakers_tripped": [29]},
+                                  use_bin_type=True).hex()},
+        {"name": "health-field-wrong-type", "kind": "health",
+         "msgpack": msgpack.packb({**health, "bytes_read": "lots"}, use_bin_type=True).hex()},
+        {"name": "health-teams-not-a-list", "kind": "health",
+         "msgpack": msgpack.packb({**health, "teams_seen": 5}, use_bin_type=True).hex()},
+        {"name": "raw-unknown-frame", "kind": "raw",
+         "msgpack": msgpack.packb({"seq": 1, "rx_time_ns": 2, "frame": "bogus", "team": 3,
+                                   "raw": bytes(26)}, use_bin_type=True).hex()},
     ]
     write("invalid", "payloads every client must reject with an error naming the problem",
           cases)

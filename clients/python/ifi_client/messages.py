@@ -330,6 +330,7 @@ _FRAME_HINTS = {
     for cls in FRAME_CLASSES.values()
 }
 _NESTED_HINTS = {cls: get_type_hints(cls) for cls in (JoystickPort, Leds, AuxFlags)}
+_HEALTH_HINTS = get_type_hints(Health)
 
 
 def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
@@ -342,28 +343,51 @@ def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
     return value
 
 
-def _check(kind: str, name: str, value: Any, expected: Any) -> Any:
+U64 = (0, 2**64 - 1)
+#: Value ranges that differ from a byte's 0-255 (the schemas say the same).
+_INT_RANGES = {"seq": U64, "rx_time_ns": U64, "team": (0, 4095), "channel": (0, 63),
+               "moding_a": (0, 15), "moding_c": (0, 3), "breakers_tripped": (1, 28)}
+_LENGTHS = {"ports": 4, "pwm": 14, "user_bytes": 6, "raw": 26}
+_HEALTH_INT_RANGES = {"team": (-1, 4095), "teams_seen": (0, 4095)}
+
+
+def _check(kind: str, name: str, value: Any, expected: Any,
+           ranges: dict[str, tuple[int, int]] = _INT_RANGES,
+           default_range: tuple[int, int] = (0, 255)) -> Any:
     """``value`` converted to the field's Python type, or MessageError naming the field."""
+    base = name.split("[")[0].split(".")[-1]
+    bad = MessageError(f"{kind}: field {name!r} is not a valid value: {value!r}")
     if expected is int and isinstance(value, int) and not isinstance(value, bool):
+        lo, hi = ranges.get(base, default_range)
+        if not lo <= value <= hi:
+            raise bad
         return value
     if expected is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if expected in (bool, bytes, str) and isinstance(value, expected):
+        if expected is bytes and base in _LENGTHS and len(value) != _LENGTHS[base]:
+            raise bad
         return value
     if isinstance(expected, type) and issubclass(expected, tuple) and hasattr(expected, "_fields"):
         if isinstance(value, dict) and set(value) == set(expected._fields):
             hints = _NESTED_HINTS[expected]
-            return expected(**{k: _check(kind, f"{name}.{k}", value[k], hints[k])
+            return expected(**{k: _check(kind, f"{name}.{k}", value[k], hints[k], ranges,
+                                         default_range)
                                for k in expected._fields})
     elif getattr(expected, "__origin__", None) is tuple and isinstance(value, (list, tuple)):
+        if base in _LENGTHS and len(value) != _LENGTHS[base]:
+            raise bad
         item = expected.__args__[0]
-        return tuple(_check(kind, f"{name}[{i}]", v, item) for i, v in enumerate(value))
-    raise MessageError(f"{kind}: field {name!r} is not a valid value: {value!r}")
+        return tuple(_check(kind, f"{name}[{i}]", v, item, ranges, default_range)
+                     for i, v in enumerate(value))
+    elif getattr(expected, "__origin__", None) is dict and isinstance(value, dict):
+        return value
+    raise bad
 
 
 def frame_from_dict(d: dict[str, Any]) -> Frame:
     """Rebuild a typed frame from its wire map (the inverse of ``Frame.to_dict``); raises
-    MessageError naming the first missing or ill-typed field."""
+    MessageError naming the first missing, ill-typed or out-of-range field."""
     kind = d.get("frame")
     cls = FRAME_CLASSES.get(kind) if isinstance(kind, str) else None
     if cls is None:
@@ -373,24 +397,38 @@ def frame_from_dict(d: dict[str, Any]) -> Frame:
         if name not in d:
             raise MessageError(f"{kind}: missing field {name!r}")
         args[name] = _check(kind, name, d[name], expected)
-    return cls(**args)
+    frame = cls(**args)
+    for name in ("moding_a", "moding_c"):  # derived, but on the wire: they must agree
+        if name not in d:
+            raise MessageError(f"{kind}: missing field {name!r}")
+        if d[name] != getattr(frame, name):
+            raise MessageError(f"{kind}: field {name!r} disagrees with its control byte")
+    return frame
 
 
 def raw_from_dict(d: dict[str, Any]) -> RawPacket:
-    return RawPacket(
-        seq=_need(d, "seq", int), rx_time_ns=_need(d, "rx_time_ns", int),
-        frame=_need(d, "frame", str), team=_need(d, "team", int), raw=_need(d, "raw", bytes),
-    )
+    args = {}
+    for name, expected in get_type_hints(RawPacket).items():
+        if name not in d:
+            raise MessageError(f"raw: missing field {name!r}")
+        args[name] = _check("raw", name, d[name], expected)
+    if args["frame"] not in (*FRAME_KINDS, "undefined"):
+        raise MessageError(f"raw: unknown frame kind {args['frame']!r}")
+    return RawPacket(**args)
 
 
 def health_from_dict(d: dict[str, Any]) -> Health:
-    names = {f.name for f in fields(Health)}
-    try:
-        h = Health(**{k: v for k, v in d.items() if k in names})
-    except TypeError as e:
-        raise MessageError(f"health: {e}") from None
-    h.teams_seen = tuple(h.teams_seen)
-    return h
+    """A Health message from its wire map; fields this version does not know are ignored,
+    so an older client reads a newer gateway's health."""
+    args = {}
+    for f in fields(Health):
+        if f.name not in d:
+            if f.name in ("recording", "extra"):
+                continue
+            raise MessageError(f"health: missing field {f.name!r}")
+        args[f.name] = _check("health", f.name, d[f.name], _HEALTH_HINTS[f.name],
+                              _HEALTH_INT_RANGES, U64)
+    return Health(**args)
 
 
 def unpack(payload: bytes) -> dict[str, Any]:

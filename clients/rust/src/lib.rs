@@ -39,6 +39,12 @@ pub enum Error {
         expected: &'static str,
         found: &'static str,
     },
+    /// A field outside what the schema allows (a team above 4095, a 25-byte `raw`, ...).
+    Invalid {
+        what: &'static str,
+        field: &'static str,
+        value: String,
+    },
     /// A JSON message that does not fit its type.
     Json { reason: String },
     /// Bytes that are not a packet.
@@ -56,6 +62,9 @@ impl std::fmt::Display for Error {
             Error::UnknownKind { kind } => write!(f, "unknown frame kind {kind:?}"),
             Error::KindMismatch { expected, found } => {
                 write!(f, "expected a {expected} frame, got {found}")
+            }
+            Error::Invalid { what, field, value } => {
+                write!(f, "{what}: field {field} is out of range: {value}")
             }
             Error::Json { reason } => write!(f, "bad JSON message: {reason}"),
             Error::Packet(e) => write!(f, "{e}"),

@@ -359,6 +359,41 @@ impl Frame {
 
     /// Decode a frame that must be of `kind`.
     pub fn from_msgpack_as(payload: &[u8], kind: FrameKind) -> Result<Frame, Error> {
+        let frame = Self::decode_unchecked(payload, kind)?;
+        frame.validate()?;
+        Ok(frame)
+    }
+
+    /// The checks the schemas make beyond types: ranges, lengths, derived fields.
+    pub fn validate(&self) -> Result<(), Error> {
+        let what = self.kind().as_str();
+        let bad = |field: &'static str, value: String| Error::Invalid { what, field, value };
+        for_each_frame!(self, f => {
+            if f.team > 4095 {
+                return Err(bad("team", f.team.to_string()));
+            }
+            if f.channel > 63 {
+                return Err(bad("channel", f.channel.to_string()));
+            }
+            if f.moding_a != f.ctrl_a >> 4 {
+                return Err(bad("moding_a", f.moding_a.to_string()));
+            }
+            if f.moding_c != f.ctrl_c >> 6 {
+                return Err(bad("moding_c", f.moding_c.to_string()));
+            }
+            if f.raw.len() != crate::decode::PACKET_SIZE {
+                return Err(bad("raw", format!("{} bytes", f.raw.len())));
+            }
+        });
+        if let Frame::Extended(e) = self {
+            if let Some(b) = e.breakers_tripped.iter().find(|b| !(1..=28).contains(*b)) {
+                return Err(bad("breakers_tripped", b.to_string()));
+            }
+        }
+        Ok(())
+    }
+
+    fn decode_unchecked(payload: &[u8], kind: FrameKind) -> Result<Frame, Error> {
         let frame = match kind {
             FrameKind::Oi => Frame::Oi(decode(payload, "oi")?),
             FrameKind::Legacy => Frame::Legacy(decode(payload, "legacy")?),
@@ -385,8 +420,39 @@ impl Message {
     pub fn from_msgpack(payload: &[u8], kind: Kind) -> Result<Message, Error> {
         Ok(match kind {
             Kind::Frame(k) => Message::Frame(Frame::from_msgpack_as(payload, k)?),
-            Kind::Raw => Message::Raw(decode(payload, "raw")?),
-            Kind::Health => Message::Health(Box::new(decode(payload, "health")?)),
+            Kind::Raw => {
+                let r: RawPacket = decode(payload, "raw")?;
+                let bad = |field, value| Error::Invalid {
+                    what: "raw",
+                    field,
+                    value,
+                };
+                if r.frame != "undefined" && FrameKind::parse(&r.frame).is_none() {
+                    return Err(bad("frame", r.frame));
+                }
+                if r.team > 4095 {
+                    return Err(bad("team", r.team.to_string()));
+                }
+                if r.raw.len() != crate::decode::PACKET_SIZE {
+                    return Err(bad("raw", format!("{} bytes", r.raw.len())));
+                }
+                Message::Raw(r)
+            }
+            Kind::Health => {
+                let h: Health = decode(payload, "health")?;
+                let bad = |field, value| Error::Invalid {
+                    what: "health",
+                    field,
+                    value,
+                };
+                if !(-1..=4095).contains(&h.team) {
+                    return Err(bad("team", h.team.to_string()));
+                }
+                if let Some(t) = h.teams_seen.iter().find(|t| **t > 4095) {
+                    return Err(bad("teams_seen", t.to_string()));
+                }
+                Message::Health(Box::new(h))
+            }
         })
     }
 

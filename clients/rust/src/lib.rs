@@ -3,6 +3,8 @@
 //!
 //! - [`messages`]: one type per published message, msgpack as named maps.
 //! - [`decode`]: 26 raw bytes to the same typed frame the Python decoder makes (sans-IO).
+//! - [`stream`]: the streaming decoder for byte streams in any pieces, the Python gateway's
+//!   twin (sync, resync, mode detection, counters).
 //! - [`client`]: subscribe, query and list gateways over Zenoh.
 //!
 //! ```no_run
@@ -19,6 +21,7 @@
 pub mod client;
 pub mod decode;
 pub mod messages;
+pub mod stream;
 
 pub use client::{Client, ClientOptions, Subscription, Topic};
 pub use decode::{decode_packet, DecodeOptions, PacketError, Source};
@@ -26,6 +29,7 @@ pub use messages::{
     AuxFlags, ExtendedFrame, Frame, FrameKind, Health, JoystickPort, Kind, Leds, LegacyFrame,
     Message, OiFrame, PacketCounts, RawPacket, StatusFrame,
 };
+pub use stream::{Event, Mode, StreamDecoder};
 
 /// What failed, and on which value.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,7 +6,10 @@ use std::path::PathBuf;
 
 use ifi_client::decode::{bytes_to_hex, hex_to_bytes};
 use ifi_client::messages::message_from_json;
-use ifi_client::{decode_packet, DecodeOptions, Frame, FrameKind, Kind, Message, Source};
+use ifi_client::{
+    decode_packet, DecodeOptions, Event, Frame, FrameKind, Kind, Message, Mode, Source,
+    StreamDecoder,
+};
 use serde_json::Value;
 
 fn vectors_dir() -> PathBuf {
@@ -108,6 +111,99 @@ fn invalid_vectors_are_refused_with_a_reason() {
         let err = Message::from_msgpack(&hex(&case["msgpack"]), kind)
             .expect_err(&format!("{name}: accepted"));
         assert!(!err.to_string().is_empty());
+    }
+}
+
+fn run_stream(case: &Value, chunks: &[Vec<u8>]) -> (Vec<Value>, Vec<String>, StreamDecoder) {
+    let mode = match case["source"].as_str().unwrap() {
+        "rc" => Mode::Rc,
+        "oi" => Mode::Oi,
+        _ => Mode::Auto,
+    };
+    let mut d = StreamDecoder::new(mode);
+    let mut events = Vec::new();
+    for c in chunks {
+        events.extend(d.receive_data(c, 0));
+    }
+    events.extend(d.end_of_stream());
+    let mut frames = Vec::new();
+    let mut names = Vec::new();
+    for e in &events {
+        match e {
+            Event::Frame(f) => frames.push(serde_json::json!({
+                "frame": f.kind().as_str(), "seq": f.seq(), "raw": bytes_to_hex(f.raw())})),
+            Event::UndefinedFrame { seq, raw, .. } => {
+                frames.push(serde_json::json!({
+                    "frame": "undefined", "seq": seq, "raw": bytes_to_hex(raw)}));
+                names.push(e.name().to_string());
+            }
+            Event::BytesDiscarded(_) => {}
+            other => names.push(other.name().to_string()),
+        }
+    }
+    (frames, names, d)
+}
+
+#[test]
+fn stream_vectors_through_the_rust_stream_decoder() {
+    for case in cases("stream") {
+        let name = case["name"].as_str().unwrap();
+        let chunks: Vec<Vec<u8>> = case["chunks"].as_array().unwrap().iter().map(hex).collect();
+        let (frames, names, d) = run_stream(&case, &chunks);
+        assert_eq!(Value::Array(frames), case["frames"], "{name}: frames");
+        let want: Vec<String> = case["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e.as_str().unwrap().to_string())
+            .collect();
+        assert_eq!(names, want, "{name}: events");
+        let s = &d.stats;
+        let st = &case["stats"];
+        assert_eq!(
+            s.bytes_in,
+            st["bytes_in"].as_u64().unwrap(),
+            "{name}: bytes_in"
+        );
+        assert_eq!(
+            s.bytes_discarded,
+            st["bytes_discarded"].as_u64().unwrap(),
+            "{name}: discarded"
+        );
+        assert_eq!(
+            s.bytes_shared,
+            st["bytes_shared"].as_u64().unwrap(),
+            "{name}: shared"
+        );
+        assert_eq!(
+            s.resyncs,
+            st["resyncs"].as_u64().unwrap(),
+            "{name}: resyncs"
+        );
+        assert_eq!(
+            s.team_changes,
+            st["team_changes"].as_u64().unwrap(),
+            "{name}: team changes"
+        );
+        let p = &st["packets"];
+        assert_eq!(
+            [s.oi, s.legacy, s.extended, s.status, s.undefined],
+            ["oi", "legacy", "extended", "status", "undefined"].map(|k| p[k].as_u64().unwrap()),
+            "{name}: packets"
+        );
+        let detected = match d.detected() {
+            Some(Source::Rc) => "rc",
+            Some(Source::Oi) => "oi",
+            None => "",
+        };
+        assert_eq!(detected, case["detected"], "{name}: detected");
+        // The same frames whatever the chunk size.
+        let whole: Vec<u8> = chunks.concat();
+        for size in (1..=60).chain([97, 255, 1024]) {
+            let pieces: Vec<Vec<u8>> = whole.chunks(size).map(<[u8]>::to_vec).collect();
+            let (f, _, _) = run_stream(&case, &pieces);
+            assert_eq!(Value::Array(f), case["frames"], "{name}: chunk size {size}");
+        }
     }
 }
 

@@ -148,3 +148,35 @@ def test_rust_latest_gateways_and_health_against_the_python_gateway(examples: Pa
             assert rust("--latest", "status", "--team", "999") is None
     finally:
         gw.stop()
+
+
+@pytest.mark.parametrize("source", ["rc", "oi"])
+def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, tmp_path: Path,
+                                                               source: str) -> None:
+    from gateway.decoder import Decoder
+
+    for seed in range(6):
+        sim = Simulator(source=source, seed=seed)
+        inj = FaultInjector(Faults(noise=0.03, drop=0.02, flip=0.02, marker=0.02), seed=seed)
+        stream = b"".join(inj.apply(sim.packet(i)) for i in range(1500))
+        capture = tmp_path / f"cap{seed}.bin"
+        capture.write_bytes(stream)
+        chunk = 1 + seed * 37
+        d = Decoder()
+        items: list = []
+        for i in range(0, len(stream), chunk):
+            items += d.receive_data(stream[i:i + chunk])
+        items += d.end_of_stream()
+        want = [{"frame": f.FRAME, "seq": f.seq, "raw": f.raw.hex()} for f in items
+                if hasattr(f, "FRAME")]
+        p = subprocess.run([str(examples / "decode"), str(capture), "auto", str(chunk)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        lines = [json.loads(x) for x in p.stdout.splitlines()]
+        stats = lines.pop()["stats"]
+        assert [x for x in lines if x["frame"] != "undefined"] == want, f"seed {seed}"
+        s = d.stats
+        assert stats == {"bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
+                         "bytes_shared": s.bytes_shared, "resyncs": s.resyncs,
+                         "candidates_rejected": s.candidates_rejected,
+                         "team_changes": s.team_changes, "locks": s.locks}, f"seed {seed}"

@@ -349,6 +349,7 @@ _INT_RANGES = {"seq": U64, "rx_time_ns": U64, "team": (0, 4095), "channel": (0, 
                "moding_a": (0, 15), "moding_c": (0, 3), "breakers_tripped": (1, 28)}
 _LENGTHS = {"ports": 4, "pwm": 14, "user_bytes": 6, "raw": 26}
 _HEALTH_INT_RANGES = {"team": (-1, 4095), "teams_seen": (0, 4095)}
+_PACKET_KINDS = ("oi", "legacy", "extended", "status", "undefined")
 
 
 def _check(kind: str, name: str, value: Any, expected: Any,
@@ -381,7 +382,14 @@ def _check(kind: str, name: str, value: Any, expected: Any,
         return tuple(_check(kind, f"{name}[{i}]", v, item, ranges, default_range)
                      for i, v in enumerate(value))
     elif getattr(expected, "__origin__", None) is dict and isinstance(value, dict):
-        return value
+        key_type, value_type = expected.__args__
+        if base == "packets" and set(value) != set(_PACKET_KINDS):
+            raise bad
+        if value_type is Any:
+            return value
+        return {_check(kind, f"{name} key", k, key_type, ranges, default_range):
+                _check(kind, f"{name}[{k!r}]", v, value_type, ranges, default_range)
+                for k, v in value.items()}
     raise bad
 
 
@@ -401,7 +409,7 @@ def frame_from_dict(d: dict[str, Any]) -> Frame:
     for name in ("moding_a", "moding_c"):  # derived, but on the wire: they must agree
         if name not in d:
             raise MessageError(f"{kind}: missing field {name!r}")
-        if d[name] != getattr(frame, name):
+        if type(d[name]) is not int or d[name] != getattr(frame, name):
             raise MessageError(f"{kind}: field {name!r} disagrees with its control byte")
     return frame
 
@@ -423,8 +431,6 @@ def health_from_dict(d: dict[str, Any]) -> Health:
     args = {}
     for f in fields(Health):
         if f.name not in d:
-            if f.name in ("recording", "extra"):
-                continue
             raise MessageError(f"health: missing field {f.name!r}")
         args[f.name] = _check("health", f.name, d[f.name], _HEALTH_HINTS[f.name],
                               _HEALTH_INT_RANGES, U64)

@@ -108,3 +108,34 @@ def test_unread_packets_go_stale_whole_not_torn() -> None:
         assert chunks == sent[-len(chunks):]  # the newest ones, in order
     finally:
         port.close()
+
+
+def test_a_program_that_pauses_mid_packet_never_reads_a_torn_one() -> None:
+    from ifi_client.vpty import VirtualPort
+
+    port = VirtualPort()
+    fd = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    try:
+        sim = Simulator()
+        sent = [sim.packet(i) for i in range(150)]
+        port.send(sent[0])
+        wait_for(lambda: port.written >= 1, what="the first packet")
+        head = os.read(fd, 10)  # the program reads 10 bytes, then stalls
+        for p in sent[1:]:
+            port.send(p)
+        wait_for(lambda: port.written >= 150, timeout=20, what="the writer")
+        rest = b""
+        try:
+            while chunk := os.read(fd, 100_000):
+                rest += chunk
+        except BlockingIOError:
+            pass
+        got = head + rest
+        assert len(got) % 26 == 0
+        packets = [got[i:i + 26] for i in range(0, len(got), 26)]
+        assert packets[0] == sent[0]  # the packet it was in the middle of, finished
+        assert all(p in sent for p in packets)  # nothing torn
+        assert packets[1:] == sent[-(len(packets) - 1):]  # then the newest, in order
+    finally:
+        os.close(fd)
+        port.close()

@@ -34,7 +34,8 @@ from ifi_client.session import add_session_arguments
 
 WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
 QUEUE = 256  # packets waiting to be written; beyond that the oldest go
-MAX_BACKLOG = 40 * 26  # a second of packets unread by the program; older ones are dropped
+PACKET = 26
+MAX_BACKLOG = 40 * PACKET  # a second of packets unread by the program; older ones go
 
 
 class VirtualPort:
@@ -58,6 +59,10 @@ class VirtualPort:
         self.written = 0
         self.dropped = 0  # no room in the terminal: nobody is reading it
         self.discarded = 0  # bytes the program wrote to us
+        self._bytes_written = 0  # since the last flush, for finding a packet half read
+        self._packets_written = 0
+        self._recent: collections.deque[bytes] = collections.deque(
+            maxlen=MAX_BACKLOG // PACKET + 2)
         self._threads = [threading.Thread(target=self._writer, name="pty-writer", daemon=True),
                          threading.Thread(target=self._reader, name="pty-reader", daemon=True)]
         for t in self._threads:
@@ -88,6 +93,26 @@ class VirtualPort:
                 select.select([], [self.master], [], 0.05)
         return True
 
+    def _flush_stale(self, backlog: int) -> None:
+        """Drop what no program has read for a second, so a program that opens the port
+        later starts on current data; but finish the packet a program may be in the middle
+        of, so it never reads a torn one."""
+        consumed = self._bytes_written - backlog
+        partial = consumed % PACKET
+        current = b""
+        if partial:
+            back = self._packets_written - consumed // PACKET  # 1 is the last one written
+            if 0 < back <= len(self._recent):
+                current = self._recent[-back]
+        termios.tcflush(self._slave, termios.TCIFLUSH)
+        self.dropped += backlog // PACKET
+        # From here the count starts again at the packet being read (if any).
+        self._recent.clear()
+        self._bytes_written = self._packets_written = 0
+        if current and self._write_all(current[partial:]):
+            self._recent.append(current)
+            self._bytes_written, self._packets_written = PACKET, 1
+
     def _writer(self) -> None:
         next_at = 0.0
         while not self._stop.is_set():
@@ -102,13 +127,12 @@ class VirtualPort:
             try:
                 backlog = self._backlog()
                 if backlog + len(packet) > MAX_BACKLOG:
-                    # Nobody has read for a second: what waits is stale. Drop it (whole
-                    # packets only: every write below completes), so a program that opens
-                    # the port later starts on current data.
-                    termios.tcflush(self._slave, termios.TCIFLUSH)
-                    self.dropped += backlog // len(packet)
+                    self._flush_stale(backlog)
                 if self._write_all(packet):
                     self.written += 1
+                    self._packets_written += 1
+                    self._bytes_written += len(packet)
+                    self._recent.append(packet)
                 else:
                     self.dropped += 1
             except OSError:

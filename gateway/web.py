@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from aiohttp import web
-from ifi_client.client import Client, client_for_tool
+from ifi_client.client import Client, TeamFollower, client_for_tool
 from ifi_client.messages import Frame, Health, Message, StatusFrame
 from ifi_client.session import add_session_arguments
 
@@ -45,6 +45,7 @@ class Hub:
         self.battery: collections.deque[tuple[float, float, float]] = collections.deque()
         self.pages: set[Page] = set()
         self.closing = False
+        self.follower = TeamFollower()
 
     def close(self) -> None:
         """Let every open event stream end, so shutdown does not wait on browsers."""
@@ -58,6 +59,13 @@ class Hub:
             page.offer(kind, payload)
 
     def on_frame(self, msg: Frame) -> None:
+        previous = self.follower.team
+        if not self.follower.accept(msg.team, time.monotonic()):
+            return  # another robot's frames, while the one shown is still talking
+        if previous is not None and msg.team != previous:  # the view moves to a new robot
+            for kind in ("oi", "legacy", "extended", "status"):
+                self.latest.pop(kind, None)
+            self.battery.clear()
         key = msg.FRAME
         payload = message_json(msg)
         payload["server_time_ms"] = time.time() * 1000

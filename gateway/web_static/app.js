@@ -100,9 +100,11 @@ function renderOi() {
 }
 
 function renderLink() {
-  const h = Object.keys(latest).filter((k) => k.startsWith("health:")).map((k) => latest[k])
-    .sort((a, b) => b.time_ns - a.time_ns)[0];
   const frame = latest.status || latest.extended || latest.legacy || latest.oi;
+  // The health of the gateway serving the robot on screen, else the newest of any.
+  const healths = Object.keys(latest).filter((k) => k.startsWith("health:")).map((k) => latest[k])
+    .sort((a, b) => b.time_ns - a.time_ns);
+  const h = (frame && healths.find((x) => x.team === frame.team)) || healths[0];
   if (frame) { text("team", `team ${frame.team}`); text("channel", `channel ${frame.channel}`); }
   if (!h) return;
   text("gw-name", h.name);
@@ -157,6 +159,7 @@ function accept(msg) {
   if (!kind) return;
   latest[kind] = msg;
   if (msg.frame) {
+    if (latest.status && latest.status.team !== msg.team) battery.length = 0;  // a new robot
     lastFrameAt = performance.now();
     if (msg.frame === "status") {
       battery.push([msg.server_time_ms, msg.main_battery_volts, msg.backup_battery_volts]);
@@ -190,7 +193,10 @@ function connect() {
     for (const p of snap.battery) battery.push(p);
     for (const [kind, msg] of Object.entries(snap.latest)) {
       latest[kind] = msg;
-      if (msg.frame && snap.server_time_ms - msg.server_time_ms < STALE_MS) lastFrameAt = performance.now();
+      if (msg.frame) {  // a frame already some time old counts from when it arrived
+        const at = performance.now() - (snap.server_time_ms - msg.server_time_ms);
+        lastFrameAt = Math.max(lastFrameAt, at);
+      }
     }
     schedule();
   });

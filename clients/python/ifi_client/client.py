@@ -208,6 +208,26 @@ class Client:
         return sub
 
 
+class TeamFollower:
+    """For a tool given no team: follow one robot at a time, so two robots on the network
+    never mix in one view or one byte stream. The first team seen is kept until it has been
+    silent for ``switch_after`` seconds; then the next team heard takes over."""
+
+    def __init__(self, switch_after: float = 3.0) -> None:
+        self.switch_after = switch_after
+        self.team: int | None = None
+        self._last = 0.0
+
+    def accept(self, team: int, now: float) -> bool:
+        """Whether a message of ``team`` arriving at ``now`` (monotonic seconds) is shown."""
+        if self.team is None or (team != self.team and now - self._last > self.switch_after):
+            self.team = team
+        if team == self.team:
+            self._last = now
+            return True
+        return False
+
+
 def client_for_tool(prog: str, args: Any) -> Client:
     """The Client a command-line tool asked for with the shared session options and
     ``--prefix``; a bad option or an unreachable router is one line on stderr and exit 2."""

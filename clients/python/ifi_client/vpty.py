@@ -28,7 +28,7 @@ import time
 import tty
 from collections.abc import Sequence
 
-from ifi_client.client import client_for_tool
+from ifi_client.client import TeamFollower, client_for_tool
 from ifi_client.messages import RawPacket
 from ifi_client.session import add_session_arguments
 
@@ -188,8 +188,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
+    follower = TeamFollower()
+
     def on_raw(msg: object) -> None:
-        if isinstance(msg, RawPacket):
+        if isinstance(msg, RawPacket) and follower.accept(msg.team, time.monotonic()):
             port.send(msg.raw)
 
     client.subscribe("raw", team=args.team, callback=on_raw, history=False)

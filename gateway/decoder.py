@@ -218,13 +218,8 @@ class Decoder:
             self._decide("oi" if len(types) == 1 and len(self._held) >= 3 else "rc", events)
         # Nothing more is coming: drop what is left, and the lock with it, so bytes fed after
         # this start afresh instead of completing a packet that was already given up on.
-        self._discard_to(len(self._buf), events)
-        self._base += len(self._buf)
-        self._buf.clear()
-        self._pos = self._acct = 0
-        self._last_start = -1
+        self._drop_buffer(events)
         self._locked = False
-        self._chunk_ends.clear()
         return events
 
     def reset(self) -> list:
@@ -233,13 +228,16 @@ class Decoder:
         events: list[Event] = []
         if self._locked:
             self._lose_lock(events, "reset")
+        self._drop_buffer(events)
+        return events
+
+    def _drop_buffer(self, events: list) -> None:
         self._discard_to(len(self._buf), events)
         self._base += len(self._buf)
         self._buf.clear()
         self._pos = self._acct = 0
         self._last_start = -1
         self._chunk_ends.clear()
-        return events
 
     # -- locked -------------------------------------------------------------------------------
 

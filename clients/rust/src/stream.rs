@@ -216,14 +216,8 @@ impl StreamDecoder {
             };
             self.decide(mode, &mut events);
         }
-        self.discard_to(self.buf.len(), &mut events);
-        self.base += self.buf.len() as u64;
-        self.buf.clear();
-        self.pos = 0;
-        self.acct = 0;
-        self.last_start = -1;
+        self.drop_buffer(&mut events);
         self.locked = false;
-        self.chunk_ends.clear();
         events
     }
 
@@ -233,14 +227,18 @@ impl StreamDecoder {
         if self.locked {
             self.lose_lock(&mut events, "reset");
         }
-        self.discard_to(self.buf.len(), &mut events);
+        self.drop_buffer(&mut events);
+        events
+    }
+
+    fn drop_buffer(&mut self, events: &mut Vec<Event>) {
+        self.discard_to(self.buf.len(), events);
         self.base += self.buf.len() as u64;
         self.buf.clear();
         self.pos = 0;
         self.acct = 0;
         self.last_start = -1;
         self.chunk_ends.clear();
-        events
     }
 
     fn process(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {

@@ -325,7 +325,7 @@ class Decoder:
                 self._pos = max(self._pos, len(buf) - 1)
                 return False
             self._pos = p
-            chain = self._chain(p, LOCK_PACKETS)
+            chain = self._is_chain(p)
             if chain is _NEED_MORE:
                 return False
             if not chain:
@@ -349,15 +349,11 @@ class Decoder:
             self._lock(start, count, events)
             return True
 
-    def _chain(self, p: int, length: int) -> list[int] | None:
-        """Starts of a valid chain of ``length`` packets from ``p``; [] if the candidate fails;
-        None if the bytes so far are consistent but too few to tell."""
-        count = self._valid_run(p, length)
-        if count is _NEED_MORE:
-            return _NEED_MORE
-        if count < length:
-            return []
-        return [p + i * PACKET_SIZE for i in range(length)]
+    def _is_chain(self, p: int) -> bool | None:
+        """Whether ``p`` starts a chain of ``LOCK_PACKETS`` consistent packets; None if the
+        bytes so far are consistent but too few to tell."""
+        count = self._valid_run(p, LOCK_PACKETS)
+        return _NEED_MORE if count is _NEED_MORE else count == LOCK_PACKETS
 
     def _valid_run(self, p: int, limit: int, partial: bool = False) -> int | None:
         """How many consistent packets follow from ``p`` (up to ``limit``), or None when the
@@ -428,7 +424,7 @@ class Decoder:
             if (q - p) % PACKET_SIZE == 0:  # p's own next packet, not a rival phase
                 q = buf.find(SYNC, q + 1, end + 1)
                 continue
-            chain = self._chain(q, LOCK_PACKETS)
+            chain = self._is_chain(q)
             if chain is _NEED_MORE:
                 return _NEED_MORE
             if chain:

@@ -6,19 +6,12 @@ import csv
 from typing import Any, TextIO
 
 import orjson
-from ifi_client.messages import Frame
-
-
-def frame_json_dict(frame: Frame) -> dict[str, Any]:
-    """The wire map with ``raw`` as lowercase hex, as JSON output and the test vectors use."""
-    d = frame.to_dict()
-    d["raw"] = frame.raw.hex()
-    return d
+from ifi_client.messages import Frame, json_dict
 
 
 def frame_json(frame: Frame) -> bytes:
     """One JSON line (no newline)."""
-    return orjson.dumps(frame_json_dict(frame))
+    return orjson.dumps(json_dict(frame))
 
 
 def flatten(d: dict[str, Any]) -> dict[str, Any]:
@@ -60,7 +53,7 @@ class CsvFiles:
         return [f.name for f, _ in self._files.values()]
 
     def write(self, frame: Frame) -> None:
-        row = flatten(frame_json_dict(frame))
+        row = flatten(json_dict(frame))
         entry = self._files.get(frame.FRAME)
         if entry is None:
             fh = open(f"{self.prefix}-{frame.FRAME}.csv", "w", newline="")

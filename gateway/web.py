@@ -23,18 +23,11 @@ from typing import Any
 
 from aiohttp import web
 from ifi_client.client import Client, TeamFollower, client_for_tool
-from ifi_client.messages import Frame, Health, Message, StatusFrame
-from ifi_client.session import add_session_arguments
+from ifi_client.messages import Frame, Health, StatusFrame, json_dict
+from ifi_client.session import add_tool_arguments
 
 STATIC = Path(__file__).with_name("web_static")
 BATTERY_HISTORY_S = 300.0
-
-
-def message_json(msg: Message) -> dict[str, Any]:
-    d = msg.to_dict()
-    if "raw" in d:
-        d["raw"] = d["raw"].hex()
-    return d
 
 
 class Hub:
@@ -67,7 +60,7 @@ class Hub:
                 self.latest.pop(kind, None)
             self.battery.clear()
         key = msg.FRAME
-        payload = message_json(msg)
+        payload = json_dict(msg)
         payload["server_time_ms"] = time.time() * 1000
         if isinstance(msg, StatusFrame):
             now = time.time()
@@ -77,7 +70,7 @@ class Hub:
         self.publish(key, payload)
 
     def on_health(self, msg: Health) -> None:
-        payload = message_json(msg)
+        payload = json_dict(msg)
         payload["server_time_ms"] = time.time() * 1000
         self.publish("health:" + msg.name, payload)
 
@@ -173,15 +166,11 @@ async def serve(args: argparse.Namespace, client: Client) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="ifi-web", description="live web dashboard for ifi-gateway")
-    ap.add_argument("--team", default="*", help="team number (default: every team)")
     ap.add_argument("--bind", type=_bind, default=("127.0.0.1", 8080), metavar="HOST:PORT",
                     help="where to serve the page (default 127.0.0.1:8080; 0.0.0.0:8080 for "
                          "the whole network)")
-    ap.add_argument("--prefix", default="ifi")
-    add_session_arguments(ap)
+    add_tool_arguments(ap)
     args = ap.parse_args(argv)
-    if args.team != "*" and not args.team.isdigit():
-        ap.error(f"--team must be a number or *, not {args.team!r}")
     client = client_for_tool("ifi-web", args)
     try:
         asyncio.run(serve(args, client))

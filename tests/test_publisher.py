@@ -23,11 +23,14 @@ def _listener(port: int, got: list) -> zenoh.Session:
     return s
 
 
+def _publisher(port: int) -> Publisher:
+    options = SessionOptions(mode="peer", listen=[ep(port)], multicast=False, timestamping=True)
+    return Publisher(options, "t", "gw", threading.Event())
+
+
 def test_first_put_arrives_exactly_once_and_latest_answers_queries() -> None:
     port = free_port()
-    stop = threading.Event()
-    pub = Publisher(SessionOptions(mode="peer", listen=[ep(port)], multicast=False,
-                                   timestamping=True), "t", "gw", stop)
+    pub = _publisher(port)
     pub.open()
     got: list = []
     sub = _listener(port, got)
@@ -47,9 +50,7 @@ def test_first_put_arrives_exactly_once_and_latest_answers_queries() -> None:
 
 def test_values_from_before_the_session_opened_are_published_once_it_does() -> None:
     port = free_port()
-    stop = threading.Event()
-    pub = Publisher(SessionOptions(mode="peer", listen=[ep(port)], multicast=False,
-                                   timestamping=True), "t", "gw", stop)
+    pub = _publisher(port)
     pub.put("t/1/status", b"early")  # no session yet: kept
     pub.put("t/1/status", b"latest")
     pub.open()

@@ -23,9 +23,8 @@ import pytest
 import zenoh
 from conftest import ROOT
 from gwutil import Collector, GatewayProc, client, ep, free_port, router_config, wait_for
-from ifi_client.messages import decode_message
+from ifi_client.messages import decode_message, json_dict
 
-from gateway.output import frame_json_dict
 from gateway.protocol import decode_packet
 from gateway.simulator import FaultInjector, Faults, Simulator
 
@@ -106,7 +105,7 @@ def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path
                      timeout=60, what=f"{len(want)} frames on both sides")
             time.sleep(0.5)  # nothing more may come
             rust = [json.loads(x) for x in rust_lines]
-            python = [frame_json_dict(f) for f in py.frames()]
+            python = [json_dict(f) for f in py.frames()]
             assert [m["seq"] for m in rust] == [f.seq for f in want]  # each exactly once
             assert rust == python  # every field, receive times included
             assert {m["team"] for m in rust} == {2468}

@@ -9,12 +9,11 @@ from typing import Any
 import msgpack
 import pytest
 from conftest import SCHEMAS, VECTOR_FILES, VECTORS, chunk_sizes, feed, load_vectors, vector_params
-from ifi_client.messages import Frame, MessageError, decode_message, unpack
+from ifi_client.messages import Frame, MessageError, decode_message, json_dict, unpack
 from jsonschema import Draft202012Validator
 from referencing import Registry, Resource
 
 from gateway.decoder import Decoder, Event, UndefinedFrameReceived
-from gateway.output import frame_json_dict
 from gateway.protocol import decode_packet
 
 MESSAGE_KINDS = ("oi", "legacy", "extended", "status", "raw", "health")
@@ -68,7 +67,7 @@ def test_frame_vector(case: dict[str, Any]) -> None:
     raw = bytes.fromhex(case["raw"])
     frame = decode_packet(raw, case["source"] == "oi", case["seq"], case["rx_time_ns"])
     assert frame is not None
-    assert frame_json_dict(frame) == case["message"]
+    assert json_dict(frame) == case["message"]
     assert frame.to_msgpack().hex() == case["msgpack"]
     assert decode_message(bytes.fromhex(case["msgpack"]), frame.FRAME) == frame
     errors = list(validator(frame.FRAME).iter_errors(case["message"]))

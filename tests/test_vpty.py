@@ -82,6 +82,17 @@ def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> 
     assert not link.exists()
 
 
+def read_available(fd: int) -> bytes:
+    """Everything waiting on a non-blocking descriptor, as a program that does not flush."""
+    out = b""
+    try:
+        while chunk := os.read(fd, 100_000):
+            out += chunk
+    except BlockingIOError:
+        pass
+    return out
+
+
 def test_unread_packets_go_stale_whole_not_torn() -> None:
     from ifi_client.vpty import MAX_BACKLOG, VirtualPort
 
@@ -94,12 +105,8 @@ def test_unread_packets_go_stale_whole_not_torn() -> None:
         wait_for(lambda: port.written >= 200, timeout=20, what="the writer")
         # A program that opens the port without flushing it (pyserial flushes on open).
         fd = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
-        waiting = b""
         try:
-            while chunk := os.read(fd, 100_000):
-                waiting += chunk
-        except BlockingIOError:
-            pass
+            waiting = read_available(fd)
         finally:
             os.close(fd)
         assert 0 < len(waiting) <= MAX_BACKLOG
@@ -124,13 +131,7 @@ def test_a_program_that_pauses_mid_packet_never_reads_a_torn_one() -> None:
         for p in sent[1:]:
             port.send(p)
         wait_for(lambda: port.written >= 150, timeout=20, what="the writer")
-        rest = b""
-        try:
-            while chunk := os.read(fd, 100_000):
-                rest += chunk
-        except BlockingIOError:
-            pass
-        got = head + rest
+        got = head + read_available(fd)
         assert len(got) % 26 == 0
         packets = [got[i:i + 26] for i in range(0, len(got), 26)]
         assert packets[0] == sent[0]  # the packet it was in the middle of, finished

@@ -18,10 +18,9 @@ import msgpack
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
 
-from ifi_client.messages import Frame, Health, RawPacket  # noqa: E402
+from ifi_client.messages import Frame, Health, RawPacket, json_dict  # noqa: E402
 
 from gateway.decoder import Decoder, Event  # noqa: E402
-from gateway.output import frame_json_dict  # noqa: E402
 from gateway.protocol import decode_packet  # noqa: E402
 from gateway.simulator import FaultInjector, Faults, Simulator  # noqa: E402
 
@@ -50,7 +49,7 @@ def frame_case(name: str, raw: bytes, source: str, seq: int = 0,
     frame = decode_packet(raw, source == "oi", seq, T0 + seq)
     assert frame is not None, name
     case = {"name": name, "source": source, "raw": raw.hex(), "seq": seq, "rx_time_ns": T0 + seq,
-            "message": frame_json_dict(frame), "msgpack": frame.to_msgpack().hex()}
+            "message": json_dict(frame), "msgpack": frame.to_msgpack().hex()}
     if note:
         case["note"] = note
     return case

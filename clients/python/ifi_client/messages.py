@@ -86,6 +86,10 @@ _LED_DICTS = {v: v._asdict() for v in LEDS_TABLE}
 _AUX_DICTS = {v: v._asdict() for v in AUX_TABLE}
 
 
+def _pack(d: dict[str, Any]) -> bytes:
+    return msgpack.packb(d, use_bin_type=True)
+
+
 class MessageError(ValueError):
     """A payload that is not a valid ifi-gateway message; the text says which field failed."""
 
@@ -138,7 +142,7 @@ class Frame:
         return out
 
     def to_msgpack(self) -> bytes:
-        return msgpack.packb(self.to_dict(), use_bin_type=True)
+        return _pack(self.to_dict())
 
     def _add_specific(self, out: dict[str, Any]) -> None:
         """Add the frame-specific fields in canonical order (explicit, for speed)."""
@@ -282,7 +286,7 @@ class RawPacket:
                 "team": self.team, "raw": self.raw}
 
     def to_msgpack(self) -> bytes:
-        return msgpack.packb(self.to_dict(), use_bin_type=True)
+        return _pack(self.to_dict())
 
 
 @dataclass(slots=True)
@@ -320,10 +324,19 @@ class Health:
         return out
 
     def to_msgpack(self) -> bytes:
-        return msgpack.packb(self.to_dict(), use_bin_type=True)
+        return _pack(self.to_dict())
 
 
 Message = Frame | RawPacket | Health
+
+
+def json_dict(msg: Message) -> dict[str, Any]:
+    """The wire map as JSON takes it: ``raw`` as lowercase hex (the vectors, ``decode``
+    output, ``ifi-watch --json`` and the web dashboard all use this form)."""
+    d = msg.to_dict()
+    if "raw" in d:
+        d["raw"] = d["raw"].hex()
+    return d
 
 _FRAME_HINTS = {
     cls: {f.name: get_type_hints(cls)[f.name] for f in fields(cls)}
@@ -331,16 +344,6 @@ _FRAME_HINTS = {
 }
 _NESTED_HINTS = {cls: get_type_hints(cls) for cls in (JoystickPort, Leds, AuxFlags)}
 _HEALTH_HINTS = get_type_hints(Health)
-
-
-def _need(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
-    try:
-        value = d[key]
-    except KeyError:
-        raise MessageError(f"missing field {key!r}") from None
-    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-        raise MessageError(f"field {key!r} has the wrong type: {value!r}")
-    return value
 
 
 U64 = (0, 2**64 - 1)

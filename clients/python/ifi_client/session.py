@@ -82,6 +82,22 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
                    help="Zenoh config file (JSON5/YAML) for TLS, auth, access control")
 
 
+def _team(text: str) -> int | str:
+    if text == "*":
+        return text
+    if not text.isdigit() or not 0 <= int(text) <= 4095:
+        raise argparse.ArgumentTypeError(f"must be a team number 0-4095 or *, not {text!r}")
+    return int(text)
+
+
+def add_tool_arguments(parser: argparse.ArgumentParser) -> None:
+    """What every subscribing tool takes: ``--team``, ``--prefix`` and the session options."""
+    parser.add_argument("--team", type=_team, default="*",
+                        help="team number (default: every team, one robot at a time)")
+    parser.add_argument("--prefix", default="ifi", help="the gateways' key prefix (default ifi)")
+    add_session_arguments(parser)
+
+
 def options_from_args(args: argparse.Namespace, timestamping: bool = False) -> SessionOptions:
     return SessionOptions(mode=args.mode, connect=args.connect, listen=args.listen,
                           multicast=args.multicast, config_file=args.zenoh_config,

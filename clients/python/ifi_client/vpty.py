@@ -30,7 +30,7 @@ from collections.abc import Sequence
 
 from ifi_client.client import TeamFollower, client_for_tool
 from ifi_client.messages import RawPacket
-from ifi_client.session import add_session_arguments
+from ifi_client.session import add_tool_arguments
 
 WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
 QUEUE = 256  # packets waiting to be written; beyond that the oldest go
@@ -167,13 +167,9 @@ class VirtualPort:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="ifi-pty",
                                  description="a virtual Dashboard port fed by ifi-gateway")
-    ap.add_argument("--team", default="*", help="team number (default: whichever is sent)")
     ap.add_argument("--link", metavar="PATH", help="keep a stable symlink to the port here")
-    ap.add_argument("--prefix", default="ifi")
-    add_session_arguments(ap)
+    add_tool_arguments(ap)
     args = ap.parse_args(argv)
-    if args.team != "*" and not args.team.isdigit():
-        ap.error(f"--team must be a number or *, not {args.team!r}")
     if args.link and os.path.exists(args.link) and not os.path.islink(args.link):
         print(f"ifi-pty: error: {args.link} exists and is not a symlink", file=sys.stderr)
         return 2

@@ -23,18 +23,16 @@ from ifi_client.messages import (
     Message,
     OiFrame,
     StatusFrame,
+    json_dict,
 )
-from ifi_client.session import add_session_arguments
+from ifi_client.session import add_tool_arguments
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
 
 
 def to_json(msg: Message) -> str:
-    d = msg.to_dict()
-    if "raw" in d:
-        d["raw"] = d["raw"].hex()
-    return json.dumps(d, separators=(",", ":"))
+    return json.dumps(json_dict(msg), separators=(",", ":"))
 
 
 def bar(value: int, width: int = 24, centre: bool = True) -> str:
@@ -144,17 +142,13 @@ class View:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="ifi-watch", description="live view of ifi-gateway data")
-    ap.add_argument("--team", default="*", help="team number (default: every team)")
     ap.add_argument("--json", action="store_true", help="print messages as JSON lines")
     ap.add_argument("--frames", default="*", choices=("*", "oi", "legacy", "extended", "status",
                                                       "raw"),
                     help="with --json: which messages (default every frame kind)")
     ap.add_argument("--count", type=int, default=0, help="with --json: stop after N messages")
-    ap.add_argument("--prefix", default="ifi")
-    add_session_arguments(ap)
+    add_tool_arguments(ap)
     args = ap.parse_args(argv)
-    if args.team != "*" and not args.team.isdigit():
-        ap.error(f"--team must be a number or *, not {args.team!r}")
     client = client_for_tool("ifi-watch", args)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -1,4 +1,4 @@
-"""Decoder throughput: bytes -> message objects and bytes -> JSON lines, in packets a second.
+"""StreamDecoder throughput: bytes -> message objects and bytes -> JSON lines, in packets a second.
 
 Each figure is printed with its ratio to a baseline measured in the same run: slicing the same
 buffer into 26-byte pieces, the least any decoder must do. Best of several rounds, on one core.
@@ -11,18 +11,12 @@ Aim: 200,000 packets/s to message objects and 100,000/s to JSON lines (an hour o
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path[:0] = [str(Path(__file__).resolve().parent.parent),
-                str(Path(__file__).resolve().parent.parent / "clients" / "python")]
-
-from ifi_client.messages import Frame  # noqa: E402
-
-from gateway.decoder import Decoder  # noqa: E402
-from gateway.output import frame_json  # noqa: E402
-from gateway.simulator import Simulator  # noqa: E402
+from gateway.export import frame_json
+from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.simulator import Simulator
+from ifi_client.protocol.stream import StreamDecoder
 
 CHUNK = 4096  # what a busy serial read or a capture read hands over
 
@@ -33,7 +27,7 @@ def baseline(data: bytes) -> int:
 
 
 def to_objects(data: bytes) -> int:
-    d = Decoder()
+    d = StreamDecoder()
     n = 0
     for i in range(0, len(data), CHUNK):
         n += sum(1 for x in d.receive_data(data[i:i + CHUNK]) if isinstance(x, Frame))
@@ -41,7 +35,7 @@ def to_objects(data: bytes) -> int:
 
 
 def to_jsonl(data: bytes) -> int:
-    d = Decoder()
+    d = StreamDecoder()
     out = []
     for i in range(0, len(data), CHUNK):
         out += [frame_json(x) for x in d.receive_data(data[i:i + CHUNK]) if isinstance(x, Frame)]

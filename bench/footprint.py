@@ -20,8 +20,7 @@ import tty
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")])}
+ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
 TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -59,7 +58,7 @@ def main() -> None:
     ap.add_argument("--packets", type=int, default=1000)
     ap.add_argument("--rate", type=float, default=40.0)
     args = ap.parse_args()
-    from gateway.simulator import Simulator
+    from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()

@@ -23,8 +23,7 @@ import tty
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")])}
+ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
 WARMUP = 12  # packets before the decoder is locked and the mode detected are not timed
 
 
@@ -126,7 +125,7 @@ def summary(lat_ns: list[int]) -> tuple[float, float]:
 
 
 def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
-    from gateway.simulator import Simulator
+    from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()
@@ -191,8 +190,8 @@ def main() -> None:
     ap.add_argument("--packets", type=int, default=400)
     ap.add_argument("--rate", type=float, default=40.0)
     args = ap.parse_args()
-    from gateway.protocol import decode_packet
-    from gateway.simulator import Simulator
+    from ifi_client.protocol.packet import decode_packet
+    from ifi_client.protocol.simulator import Simulator
 
     frame = decode_packet(Simulator().packet(0))
     assert frame is not None

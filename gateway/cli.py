@@ -6,49 +6,21 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
-
-from ifi_client.messages import DEFAULT_BATTERY_SCALE, Frame
 
 from gateway import __version__
-from gateway.capture import CaptureError, read_chunks
-from gateway.decoder import SOURCES, Decoder, DecoderStats
-from gateway.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
-
-EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """Bad input from the user: printed as one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(message)
-
-
-def _int_range(lo: int, hi: int, what: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text, 0)
-        except ValueError:
-            msg = f"{what} must be a whole number, not {text!r}"
-            raise argparse.ArgumentTypeError(msg) from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{what} must be {lo}-{hi}, not {value}")
-        return value
-
-    return parse
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, not {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be above 0, not {text}")
-    return value
+from gateway.serve import add_serve_parser, cmd_serve
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
+from ifi_client.protocol.recording import CaptureError
+from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import SOURCES
+from ifi_client.tools.args import (
+    EXIT_USAGE,
+    OneLineParser,
+    UsageError,
+    int_range,
+    positive_float,
+)
+from ifi_client.tools.decode import decode_file, summary, write_jsonl
 
 
 def _faults(text: str) -> Faults:
@@ -59,9 +31,9 @@ def _faults(text: str) -> Faults:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="ifi-gateway", description=__doc__)
+    parser = OneLineParser(prog="ifi-gateway", description=__doc__)
     parser.add_argument("--version", action="version", version=f"ifi-gateway {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("decode", help="decode a raw capture or a recording to JSON lines or CSV")
     p.add_argument("file", help="raw capture (cat /dev/ttyUSB0 > file), .ifirec file or folder")
@@ -70,78 +42,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="OUT",
                    help="jsonl: output file (default stdout); csv: file prefix, one "
                         "OUT-<frame>.csv per frame type (default: the input's name)")
-    p.add_argument("--battery-scale", type=_positive_float, default=DEFAULT_BATTERY_SCALE,
+    p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
 
     p = sub.add_parser("simulate", help="write a synthetic Dashboard-port stream")
     p.add_argument("--source", choices=("rc", "oi"), default="rc")
-    p.add_argument("--team", type=_int_range(0, 4095, "team"), default=1234)
-    p.add_argument("--channel", type=_int_range(0, 63, "channel"), default=7)
+    p.add_argument("--team", type=int_range(0, 4095, "team"), default=1234)
+    p.add_argument("--channel", type=int_range(0, 63, "channel"), default=7)
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--packets", type=_int_range(1, 10**9, "packets"))
-    length.add_argument("--seconds", type=_positive_float)
+    length.add_argument("--packets", type=int_range(1, 10**9, "packets"))
+    length.add_argument("--seconds", type=positive_float)
     p.add_argument("--out", metavar="FILE", help="output file (default stdout)")
     p.add_argument("--faults", type=_faults, default=Faults(), metavar="SPEC",
                    help="damage to add, e.g. noise=0.01,drop=0.005,flip=0.002,marker=0.002 "
                         "or all=0.01 (rates per packet)")
     p.add_argument("--seed", type=int, default=0)
 
-    from gateway.serve import add_serve_parser
-
     add_serve_parser(sub)
     return parser
 
 
-def summary(stats: DecoderStats, mode: str | None) -> str:
-    kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
-    return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
-            f"mode {mode or 'undetected'}; discarded {stats.bytes_discarded} bytes; "
-            f"resyncs {stats.resyncs}; rejected candidates {stats.candidates_rejected}; "
-            f"team changes {stats.team_changes}")
-
-
 def cmd_decode(args: argparse.Namespace) -> int:
-    from gateway.output import CsvFiles, frame_json
+    if args.format == "jsonl":
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        if not args.quiet:
+            print(summary(decoder.stats, decoder.detected), file=sys.stderr)
+        return 0
+    from gateway.export import CsvFiles
 
-    decoder = Decoder(source=args.source, battery_scale=args.battery_scale)
-    chunks = read_chunks(args.file)
-    csv_files = None
-    out = None
+    prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
+    csv_files = CsvFiles(prefix)
     try:
-        if args.format == "csv":
-            prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
-            csv_files = CsvFiles(prefix)
-        else:
-            out = open(args.output, "wb") if args.output else sys.stdout.buffer
-    except OSError as e:
-        raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
-    def write(items: list) -> None:
-        for item in items:
-            if isinstance(item, Frame):
-                if out is not None:
-                    out.write(frame_json(item) + b"\n")
-                else:
-                    assert csv_files is not None
-                    csv_files.write(item)
-
-    try:
-        for t, data in chunks:
-            write(decoder.receive_data(data, t) if data else decoder.reset())
-        write(decoder.end_of_stream())
+        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale)
     except CaptureError as e:
         raise UsageError(str(e)) from None
+    except OSError as e:
+        raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     finally:
-        if out is not None and out is not sys.stdout.buffer:
-            out.close()
-        elif out is not None:
-            out.flush()
-        if csv_files is not None:
-            csv_files.close()
+        csv_files.close()
     if not args.quiet:
         print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        if csv_files is not None:
-            print("wrote " + (", ".join(csv_files.paths) or "no files"), file=sys.stderr)
+        print("wrote " + (", ".join(csv_files.paths) or "no files"), file=sys.stderr)
     return 0
 
 
@@ -185,8 +127,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_decode(args)
         if args.command == "simulate":
             return cmd_simulate(args)
-        from gateway.serve import cmd_serve
-
         return cmd_serve(args)
     except UsageError as e:
         print(f"ifi-gateway: error: {e}", file=sys.stderr)

@@ -24,8 +24,10 @@ from typing import Any
 
 import zenoh
 import zenoh.ext
-from ifi_client.messages import MSGPACK_ENCODING
-from ifi_client.session import SessionOptions
+
+from ifi_client.client.session import SessionOptions
+from ifi_client.protocol import keys
+from ifi_client.protocol.messages import MSGPACK_ENCODING
 
 log = logging.getLogger("ifi-gateway")
 
@@ -71,7 +73,7 @@ class Publisher:
         _tune_for_telemetry(self._config)
         self.session: zenoh.Session | None = None
         self._pubs: dict[str, Any] = {}
-        self._latest: dict[str, bytes] = {}
+        self._latest: dict[str, tuple[bytes, bool]] = {}  # key: (payload, live)
         self._lock = threading.Lock()  # declarations come from the reader and health threads
         self._token: Any = None
         self._queryable: Any = None
@@ -104,7 +106,7 @@ class Publisher:
             self.error = text
             return False
         self.session = session
-        self._token = session.liveliness().declare_token(f"{self.prefix}/gateway/{self.name}")
+        self._token = session.liveliness().declare_token(keys.token_key(self.prefix, self.name))
         self._queryable = session.declare_queryable(f"{self.prefix}/**", self._on_query)
         self.state = "open"
         self.error = ""
@@ -139,13 +141,12 @@ class Publisher:
 
     # -- publishing ---------------------------------------------------------------------------
 
-    def _publisher(self, key: str) -> Any:
+    def _publisher(self, key: str, live: bool) -> Any:
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None and self.session is not None:
-                    live = not key.endswith("/health")
                     pub = zenoh.ext.declare_advanced_publisher(
                         self.session, key,
                         encoding=MSGPACK_ENCODING,
@@ -158,17 +159,18 @@ class Publisher:
                     self._pubs[key] = pub
         return pub
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, live: bool = True) -> None:
         """Publish one message; never blocks on subscribers, never raises for the network.
-        Frames and raw packets go at interactive priority, health at data priority."""
+        ``live`` samples (frames, raw packets) go at interactive priority, the rest (health)
+        at data priority."""
         if self.session is None:
-            self._latest[key] = payload
+            self._latest[key] = (payload, live)
             return
         if not self._warm:
             self._warm_up()
-        self._latest[key] = payload
+        self._latest[key] = (payload, live)
         try:
-            self._publisher(key).put(payload)
+            self._publisher(key, live).put(payload)
             self.published += 1
         except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
             if self.error != _one_line(e):
@@ -179,11 +181,11 @@ class Publisher:
         """The session just opened: publish what was decoded while it was not, so late
         joiners and caches start from the latest values."""
         self._warm = True
-        for key, payload in list(self._latest.items()):
-            self.put(key, payload)
+        for key, (payload, live) in list(self._latest.items()):
+            self.put(key, payload, live)
 
     def _on_query(self, query: zenoh.Query) -> None:
-        for key, payload in list(self._latest.items()):
+        for key, (payload, _) in list(self._latest.items()):
             if query.key_expr.intersects(key):
                 try:
                     query.reply(key, payload, encoding=MSGPACK_ENCODING)

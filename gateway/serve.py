@@ -18,29 +18,36 @@ import threading
 import time
 from typing import Any
 
-from ifi_client.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
-from ifi_client.session import SessionConfigError, add_session_arguments, options_from_args
-
 from gateway import __version__
-from gateway.capture import RecordingWriter
-from gateway.decoder import (
-    SOURCES,
-    Decoder,
-    SourceDetected,
-    SyncAcquired,
-    TeamChanged,
-    UndefinedFrameReceived,
-)
 from gateway.publisher import Publisher, PublisherError
-from gateway.simulator import PACKET_RATE_HZ, Simulator
 from gateway.sources import (
     ReplaySource,
     SerialSource,
     SimulatorSource,
     Source,
     SourceError,
+    SourceState,
     default_name,
 )
+from ifi_client.client.session import (
+    SessionConfigError,
+    add_session_arguments,
+    options_from_args,
+)
+from ifi_client.protocol import keys
+from ifi_client.protocol.layout import SourceMode
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
+from ifi_client.protocol.recording import RecordingWriter, Reset
+from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
+from ifi_client.protocol.stream import (
+    SOURCES,
+    SourceDetected,
+    StreamDecoder,
+    SyncAcquired,
+    TeamChanged,
+    UndefinedFrameReceived,
+)
+from ifi_client.tools.args import UsageError, int_range, positive_float
 
 log = logging.getLogger("ifi-gateway")
 
@@ -66,21 +73,20 @@ def _speed(text: str) -> float:
 
 
 def _key_chunk(text: str) -> str:
-    if not text or any(c in text for c in "*$?#/ ") or text.startswith("@"):
-        raise argparse.ArgumentTypeError(f"not usable in a key expression: {text!r}")
-    return text
+    try:
+        return keys.check_chunk(text)
+    except keys.KeyExprError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _prefix(text: str) -> str:
-    parts = text.strip("/").split("/")
-    for p in parts:
-        _key_chunk(p)
-    return "/".join(parts)
+    try:
+        return keys.check_prefix(text)
+    except keys.KeyExprError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def add_serve_parser(sub: Any) -> None:
-    from gateway.cli import _int_range, _positive_float
-
     p = sub.add_parser("serve", help="run the gateway: one source, published over Zenoh")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="URL",
@@ -88,12 +94,12 @@ def add_serve_parser(sub: Any) -> None:
                           "(socket://host:port, rfc2217://host:port)")
     src.add_argument("--simulate", action="store_true", help="the built-in simulator")
     src.add_argument("--replay", metavar="FILE", help="a recording (file or folder) or capture")
-    p.add_argument("--baud", type=_int_range(50, 4_000_000, "baud"), default=19200)
+    p.add_argument("--baud", type=int_range(50, 4_000_000, "baud"), default=19200)
     p.add_argument("--source", choices=SOURCES, default="auto",
                    help="stream mode (default auto-detect); with --simulate, rc or oi")
-    p.add_argument("--team", type=_int_range(0, 4095, "team"), default=1234,
+    p.add_argument("--team", type=int_range(0, 4095, "team"), default=1234,
                    help="simulated team number")
-    p.add_argument("--channel", type=_int_range(0, 63, "channel"), default=7,
+    p.add_argument("--channel", type=int_range(0, 63, "channel"), default=7,
                    help="simulated radio channel")
     p.add_argument("--speed", type=_speed, default=1.0, metavar="X|max",
                    help="replay speed factor, or max for as fast as possible")
@@ -104,16 +110,16 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--name", type=_key_chunk,
                    help="gateway name in keys (default host-device, e.g. robot-pc-ttyUSB0)")
     p.add_argument("--record", metavar="DIR", help="record the raw stream with receive times")
-    p.add_argument("--record-max-mb", type=_positive_float, default=64.0, metavar="MB",
+    p.add_argument("--record-max-mb", type=positive_float, default=64.0, metavar="MB",
                    help="start a new recording file past this size (default 64)")
-    p.add_argument("--battery-scale", type=_positive_float, default=DEFAULT_BATTERY_SCALE,
+    p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default 15.64/256)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     add_session_arguments(p)
 
 
 class Gateway:
-    def __init__(self, source: Source, decoder: Decoder, publisher: Publisher,
+    def __init__(self, source: Source, decoder: StreamDecoder, publisher: Publisher,
                  recorder: RecordingWriter | None, stop: threading.Event,
                  exit_at_end: bool = False) -> None:
         self.source = source
@@ -139,7 +145,7 @@ class Gateway:
                 if self.recorder is not None and time.monotonic() - last_flush >= FLUSH_EVERY_S:
                     self.recorder.flush()
                     last_flush = time.monotonic()
-                if self.exit_at_end and self.source.state == "finished":
+                if self.exit_at_end and self.source.state is SourceState.FINISHED:
                     log.info("replay finished; exiting")
                     self.stop.set()
             except Exception:  # the gateway must not die; report and go on
@@ -148,14 +154,14 @@ class Gateway:
 
     def _step(self) -> None:
         t, data = self.source.read()
-        if self.source.state == "finished" and not self._ended:
+        if self.source.state is SourceState.FINISHED and not self._ended:
             # A replay ended: nothing more will complete what the decoder holds back.
             self._ended = True
             self._handle(self.decoder.end_of_stream())
             return
-        if data is None:
+        if isinstance(data, Reset):
             if self.recorder is not None:
-                self.recorder.write(t, b"")
+                self.recorder.write(t, data)
             items = self.decoder.reset()
         elif data:
             self.bytes_read += len(data)
@@ -171,7 +177,7 @@ class Gateway:
             if isinstance(item, Frame):
                 self.publish_frame(item)
             elif isinstance(item, UndefinedFrameReceived):
-                self.publisher.put(f"{self.prefix}/{item.team}/raw", RawPacket(
+                self.publisher.put(keys.frame_key(self.prefix, keys.RAW, item.team), RawPacket(
                     item.seq, item.rx_time_ns, "undefined", item.team, item.raw).to_msgpack())
             elif isinstance(item, SyncAcquired):
                 if item.team not in self.teams_seen:
@@ -183,10 +189,10 @@ class Gateway:
                 log.info("stream mode: %s", item.source)
 
     def publish_frame(self, frame: Frame) -> None:
-        base = f"{self.prefix}/{frame.team}/"
+        base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
         self.publisher.put(base + frame.FRAME, frame.to_msgpack())
-        self.publisher.put(base + "raw", RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME,
-                                                   frame.team, frame.raw).to_msgpack())
+        self.publisher.put(base + keys.RAW, RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME,
+                                                      frame.team, frame.raw).to_msgpack())
 
     # -- health ---------------------------------------------------------------------------------
 
@@ -201,11 +207,11 @@ class Gateway:
         dt = now - t0
         rates = {k: round((counts[k] - c0[k]) / dt, 3) if dt > 0 else 0.0
                  for k in ("oi", "legacy", "extended", "status")}
-        mode = self.decoder.detected or ""
-        if mode == "rc":
+        mode = self.decoder.detected
+        if mode is SourceMode.RC:
             expected = {"oi": 0.0, **{k: round(PACKET_RATE_HZ / 3, 3)
                                       for k in ("legacy", "extended", "status")}}
-        elif mode == "oi":
+        elif mode is SourceMode.OI:
             expected = {"oi": round(PACKET_RATE_HZ, 3), "legacy": 0.0, "extended": 0.0,
                         "status": 0.0}
         else:
@@ -216,8 +222,8 @@ class Gateway:
         return Health(
             name=self.publisher.name, version=__version__, time_ns=time.time_ns(),
             uptime_s=round(now - self.started, 3), source=self.source.name,
-            source_state=self.source.state, source_error=self.source.error,
-            detected_mode=mode, locked=self.decoder.locked,
+            source_state=str(self.source.state), source_error=self.source.error,
+            detected_mode=str(mode or ""), locked=self.decoder.locked,
             team=self.decoder.team if self.decoder.team is not None else -1,
             teams_seen=tuple(sorted(self.teams_seen)), bytes_read=self.bytes_read,
             bytes_discarded=stats.bytes_discarded, packets=counts, rates_hz=rates,
@@ -229,10 +235,10 @@ class Gateway:
         )
 
     def run_health(self) -> None:
-        key = f"{self.prefix}/gateway/{self.publisher.name}/health"
+        key = keys.health_key(self.prefix, self.publisher.name)
         while True:
             try:
-                self.publisher.put(key, self.health().to_msgpack())
+                self.publisher.put(key, self.health().to_msgpack(), live=False)
             except Exception:
                 log.exception("unexpected error publishing health; continuing")
             if self.stop.wait(1.0):
@@ -250,8 +256,6 @@ def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from gateway.cli import UsageError
-
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="ifi-gateway: %(message)s")
     stop = threading.Event()
@@ -276,7 +280,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             source.close()
             publisher.close()
             raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
-    decoder = Decoder(source="auto" if args.simulate else args.source,
+    decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                       battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
 

@@ -1,8 +1,8 @@
 """Where the bytes come from: a serial device (or any pyserial URL), the simulator, a replay.
 
 Each source is read from one thread with ``read()``, which returns ``(rx_time_ns, data)``;
-``data`` is b"" when nothing arrived within a short timeout, and ``None`` marks a reset (the
-device was reopened), after which the caller starts the decoder afresh. A source never raises
+``data`` is b"" when nothing arrived within a short timeout, and ``RESET`` where the device
+was reopened, after which the caller starts the decoder afresh. A source never raises
 for a lost device: it reports its ``state`` and recovers by itself. Only a problem the user must
 fix (permission denied, a port another program holds) raises ``SourceError`` at start.
 """
@@ -17,12 +17,20 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from enum import Enum
 
 import serial
 
-from gateway.capture import CaptureError, capture_files, read_chunks
-from gateway.protocol import PACKET_SIZE
-from gateway.simulator import PACKET_PERIOD_S, Simulator
+from ifi_client.protocol.layout import PACKET_SIZE
+from ifi_client.protocol.recording import (
+    RESET,
+    CaptureError,
+    Chunk,
+    Reset,
+    capture_files,
+    read_chunks,
+)
+from ifi_client.protocol.simulator import PACKET_PERIOD_S, Simulator
 
 log = logging.getLogger("ifi-gateway")
 
@@ -35,13 +43,25 @@ class SourceError(Exception):
     """A source that cannot work until the user acts; the text is one line."""
 
 
+class SourceState(str, Enum):
+    """Health's ``source_state``."""
+
+    OPEN = "open"
+    WAITING = "waiting"  # the device is not there yet
+    RECONNECTING = "reconnecting"  # it was lost; retrying
+    FINISHED = "finished"  # a replay reached its end
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class Source:
     name = ""
-    state = "open"  # open | waiting | reconnecting | finished
+    state = SourceState.OPEN
     error = ""
     reconnects = 0
 
-    def read(self) -> tuple[int, bytes | None]:
+    def read(self) -> tuple[int, Chunk]:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -63,7 +83,7 @@ class SerialSource(Source):
         self._port: serial.SerialBase | None = None
         self._backoff = BACKOFF_START_S
         self._reset_pending = False
-        self.state = "waiting"
+        self.state = SourceState.WAITING
         self._open(first=True)
 
     def _open(self, first: bool = False) -> bool:
@@ -75,22 +95,23 @@ class SerialSource(Source):
         except (serial.SerialException, OSError, ValueError) as e:
             return self._open_failed(e, first)
         self._port = port
-        if self.state != "open":
+        if self.state is not SourceState.OPEN:
             log.info("%s: open at %d baud", self.url, self.baud)
-        self.state = "open"
+        self.state = SourceState.OPEN
         self.error = ""
         self._backoff = BACKOFF_START_S
         return True
 
     def _open_failed(self, e: Exception, first: bool) -> bool:
+        # pyserial keeps the OS errno on SerialException; classify by it, not by the text.
         err = getattr(e, "errno", None)
-        text = str(e)
-        if err == errno.EACCES or "Permission denied" in text:
+        text = " ".join(str(e).split())
+        if err in (errno.EACCES, errno.EPERM):
             if first:
                 raise SourceError(
                     f"{self.url}: permission denied; add yourself to the dialout group "
                     f"(sudo usermod -aG dialout $USER, then log in again)") from None
-        elif "exclusively lock" in text or err in (errno.EBUSY, errno.EAGAIN):
+        elif err in (errno.EBUSY, errno.EAGAIN):
             if first:
                 raise SourceError(f"{self.url}: port is busy: another program has it open "
                                   f"(close it, or share the port through this gateway)") from None
@@ -98,7 +119,7 @@ class SerialSource(Source):
                 _is_url(self.url) and not self.url.startswith(("socket://", "rfc2217://"))):
             if first:
                 raise SourceError(f"{self.url}: {text}") from None
-        missing = err == errno.ENOENT or "No such file" in text or "could not open" in text
+        missing = err in (errno.ENOENT, errno.ENODEV, errno.ENXIO)
         reason = "device not found" if missing else text
         if first or reason != self.error:
             if first and missing:
@@ -108,7 +129,7 @@ class SerialSource(Source):
         self.error = reason
         return False
 
-    def read(self) -> tuple[int, bytes | None]:
+    def read(self) -> tuple[int, Chunk]:
         if self._port is None:
             if self._stop.wait(self._backoff):
                 return time.time_ns(), b""
@@ -116,7 +137,7 @@ class SerialSource(Source):
             if self._open() and self._reset_pending:
                 self._reset_pending = False
                 self.reconnects += 1
-                return time.time_ns(), None
+                return time.time_ns(), RESET
             return time.time_ns(), b""
         port = self._port
         try:
@@ -139,7 +160,7 @@ class SerialSource(Source):
     def _lost(self, reason: str) -> None:
         log.warning("%s: lost (%s); reconnecting", self.url, reason)
         self.error = reason
-        self.state = "reconnecting"
+        self.state = SourceState.RECONNECTING
         self._reset_pending = True
         self.close()
 
@@ -162,7 +183,7 @@ class SimulatorSource(Source):
         self._i = 0
         self._next = time.monotonic()
 
-    def read(self) -> tuple[int, bytes | None]:
+    def read(self) -> tuple[int, Chunk]:
         delay = self._next - time.monotonic()
         if delay > 0 and self._stop.wait(delay):
             return time.time_ns(), b""
@@ -195,36 +216,36 @@ class ReplaySource(Source):
         self._first_t: int | None = None
         self._n = 0
 
-    def _iter(self) -> Iterator[tuple[int | None, bytes]]:
-        """(recorded time or None for a raw capture, data); b"" marks a reset."""
+    def _iter(self) -> Iterator[tuple[int | None, Chunk]]:
+        """(recorded time, or None for a raw capture, and the data or RESET)."""
         while True:
             for t, data in read_chunks(self.path):
-                if t == 0 and data:
+                if t == 0 and not isinstance(data, Reset):
                     for i in range(0, len(data), PACKET_SIZE):
                         yield None, data[i:i + PACKET_SIZE]
                 else:
                     yield t, data
             if not self.loop:
                 return
-            yield None, b""  # between loops, as after a reconnect
+            yield None, RESET  # between loops, as after a reconnect
 
-    def read(self) -> tuple[int, bytes | None]:
-        if self.state == "finished":
+    def read(self) -> tuple[int, Chunk]:
+        if self.state is SourceState.FINISHED:
             self._stop.wait(READ_TIMEOUT_S)
             return time.time_ns(), b""
         try:
             t, data = next(self._items)
         except StopIteration:
-            self.state = "finished"
+            self.state = SourceState.FINISHED
             log.info("%s: replay finished", self.path)
             return time.time_ns(), b""
         except CaptureError as e:
-            self.state, self.error = "finished", str(e)
+            self.state, self.error = SourceState.FINISHED, str(e)
             log.warning("%s", e)
             return time.time_ns(), b""
-        if not data:
+        if isinstance(data, Reset):
             self._first_t, self._n, self._origin = None, 0, time.monotonic()
-            return time.time_ns(), None
+            return time.time_ns(), RESET
         if self._origin is None:
             self._origin = time.monotonic()
         if self.speed > 0:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -15,10 +14,6 @@ SCHEMAS = ROOT / "schemas"
 VECTORS = SCHEMAS / "vectors"
 VECTOR_FILES = ("oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid")
 
-# Tests run against the checkout even when the package is installed elsewhere.
-for p in (str(ROOT), str(ROOT / "clients" / "python")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
 
 
 def load_vectors(name: str) -> list[dict[str, Any]]:

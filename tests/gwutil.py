@@ -19,12 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from conftest import ROOT
-from ifi_client import Client
-from ifi_client.messages import Frame, RawPacket
 
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")]),
-       "PYTHONUNBUFFERED": "1"}
+from ifi_client import Client
+from ifi_client.protocol.messages import Frame, RawPacket
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
 def free_port() -> int:

@@ -10,11 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
 
-from gateway.simulator import Simulator
+from ifi_client.protocol.simulator import Simulator
 
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")])}
+ENV = dict(os.environ)
 
 
 def run(*args: str, input: bytes | None = None, timeout: float = 60) -> subprocess.CompletedProcess:

@@ -8,17 +8,17 @@ import pytest
 from conftest import chunk_sizes, feed
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from ifi_client.messages import Frame
 
-from gateway.decoder import (
-    Decoder,
+from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.simulator import Simulator
+from ifi_client.protocol.stream import (
     SourceDetected,
+    StreamDecoder,
     SyncAcquired,
     SyncLost,
     TeamChanged,
     UndefinedFrameReceived,
 )
-from gateway.simulator import Simulator
 
 RC = Simulator(source="rc", team=1234)
 OI = Simulator(source="oi", team=1234)
@@ -29,13 +29,13 @@ def frames_of(items: list) -> list[bytes]:
 
 
 def decode_all(data: bytes, chunk: int | None = None, source: str = "auto") -> list[bytes]:
-    d = Decoder(source=source)
+    d = StreamDecoder(source=source)
     items = feed(d, data, chunk or max(1, len(data)))
     items += d.end_of_stream()
     return frames_of(items)
 
 
-def check_accounting(d: Decoder) -> None:
+def check_accounting(d: StreamDecoder) -> None:
     s = d.stats
     assert s.bytes_in == (26 * (s.packets_total + d.held) + s.bytes_discarded - s.bytes_shared
                           + d.pending)
@@ -51,7 +51,7 @@ def test_every_chunk_size_gives_the_same_frames(sim: Simulator) -> None:
 
 @pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
 def test_frames_emitted_on_the_26th_byte_once_locked(sim: Simulator) -> None:
-    d = Decoder(source=sim.source)
+    d = StreamDecoder(source=sim.source)
     feed(d, sim.stream(10), 26)
     assert d.locked
     nxt = sim.packet(10)
@@ -60,7 +60,7 @@ def test_frames_emitted_on_the_26th_byte_once_locked(sim: Simulator) -> None:
 
 
 def test_seq_and_rx_time_stamped() -> None:
-    d = Decoder(source="rc")
+    d = StreamDecoder(source="rc")
     out = []
     for i in range(8):
         out += d.receive_data(RC.packet(i), rx_time_ns=1000 + i)
@@ -75,7 +75,7 @@ def test_every_frame_keeps_the_time_its_last_byte_arrived() -> None:
     # their own read times, not the time of the chunk that finally settled the lock.
     for sim in (RC, OI):
         packets = _trap_phase_one(sim, 2)
-        d = Decoder()
+        d = StreamDecoder()
         out: list = []
         for i, p in enumerate(packets[1:], start=1):
             out += d.receive_data(p, rx_time_ns=1000 * i)
@@ -85,7 +85,7 @@ def test_every_frame_keeps_the_time_its_last_byte_arrived() -> None:
 
 
 def test_held_packets_are_accounted() -> None:
-    d = Decoder()
+    d = StreamDecoder()
     d.receive_data(OI.stream(5))  # five constant-type packets: not yet enough to say OI
     assert d.held == 5 and d.detected is None
     check_accounting(d)
@@ -95,7 +95,7 @@ def test_held_packets_are_accounted() -> None:
 
 
 def test_end_of_stream_then_more_bytes_starts_afresh() -> None:
-    d = Decoder(source="rc")
+    d = StreamDecoder(source="rc")
     out = feed(d, RC.stream(5) + RC.packet(5)[:10], 26) + d.end_of_stream()
     assert not d.locked
     out += feed(d, b"".join(RC.packet(i) for i in range(6, 12)), 26) + d.end_of_stream()
@@ -228,7 +228,7 @@ def test_dropped_byte_then_next_packet_recovered() -> None:
 def test_team_change_followed_after_proof() -> None:
     other = Simulator(source="rc", team=321)
     data = RC.stream(10) + b"".join(other.packet(i) for i in range(10, 30))
-    d = Decoder()
+    d = StreamDecoder()
     items = feed(d, data, 13) + d.end_of_stream()
     changes = [e for e in items if isinstance(e, TeamChanged)]
     assert changes == [TeamChanged(1234, 321)]
@@ -242,7 +242,7 @@ def test_undefined_frame_type_reported_in_sync() -> None:
     p[11] |= 0x80
     packets = [RC.packet(i) for i in range(20)]
     data = b"".join(packets[:10]) + bytes(p) + b"".join(packets[11:])
-    d = Decoder()
+    d = StreamDecoder()
     items = feed(d, data, 26)
     undefined = [e for e in items if isinstance(e, UndefinedFrameReceived)]
     assert [u.raw for u in undefined] == [bytes(p)]
@@ -268,7 +268,7 @@ def test_no_frames_from_repeating_ff_patterns() -> None:
 
 @pytest.mark.parametrize("sim", [RC, OI], ids=["rc", "oi"])
 def test_auto_detects_and_keeps_the_packets_it_watched(sim: Simulator) -> None:
-    d = Decoder()
+    d = StreamDecoder()
     items = feed(d, sim.stream(20), 5)
     assert d.detected == sim.source
     assert [e for e in items if isinstance(e, SourceDetected)] == [SourceDetected(sim.source)]
@@ -285,14 +285,14 @@ def test_oi_stream_whose_type_bits_look_like_status() -> None:
         p[7] |= 0x10
         p[11] |= 0x80
         packets.append(bytes(p))
-    d = Decoder()
+    d = StreamDecoder()
     items = feed(d, b"".join(packets), 26)
     assert d.detected == "oi"
     assert frames_of(items) == packets
 
 
 def test_fixed_mode_rc_decodes_without_waiting() -> None:
-    d = Decoder(source="rc")
+    d = StreamDecoder(source="rc")
     items = feed(d, RC.stream(3), 26)
     assert len(frames_of(items)) == 3
 
@@ -308,7 +308,7 @@ def test_end_of_stream_releases_a_short_capture() -> None:
 def test_events_tell_the_story() -> None:
     packets = [RC.packet(i) for i in range(30)]
     data = b"junk" + b"".join(packets[:10]) + bytes(30) + b"".join(packets[10:])
-    d = Decoder()
+    d = StreamDecoder()
     items = feed(d, data, 7)
     kinds = [type(i).__name__ for i in items if not isinstance(i, Frame)]
     assert kinds[:3] == ["SyncAcquired", "BytesDiscarded", "SourceDetected"]
@@ -322,7 +322,7 @@ def test_events_tell_the_story() -> None:
 
 
 def test_reset_drops_the_partial_packet_and_keeps_seq() -> None:
-    d = Decoder(source="rc")
+    d = StreamDecoder(source="rc")
     feed(d, RC.stream(5), 26)
     d.receive_data(RC.packet(5)[:12])
     d.reset()
@@ -333,7 +333,7 @@ def test_reset_drops_the_partial_packet_and_keeps_seq() -> None:
 
 
 def test_memory_stays_bounded() -> None:
-    d = Decoder()
+    d = StreamDecoder()
     rng = random.Random(3)
     for _ in range(400):
         d.receive_data(bytes(0xFF if rng.random() < 0.6 else rng.randrange(256)
@@ -356,7 +356,7 @@ def test_memory_stays_bounded() -> None:
 ), max_size=30), st.sampled_from(["auto", "rc", "oi"]))
 def test_any_bytes_no_exception_and_every_byte_accounted(chunks: list[bytes],
                                                          source: str) -> None:
-    d = Decoder(source=source)
+    d = StreamDecoder(source=source)
     for c in chunks:
         d.receive_data(c)
         check_accounting(d)

@@ -29,11 +29,11 @@ from gwutil import (
     wait_for,
     without_time,
 )
-from ifi_client.messages import Frame, Health, StatusFrame
 
-from gateway.capture import read_chunks
-from gateway.decoder import Decoder
-from gateway.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.messages import Frame, Health, StatusFrame
+from ifi_client.protocol.recording import read_chunks
+from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import StreamDecoder
 
 SIM = Simulator(source="rc", team=1234)
 
@@ -64,7 +64,7 @@ def start(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayP
 
 
 def expected_frames(data: bytes) -> list[Frame]:
-    d = Decoder()
+    d = StreamDecoder()
     items = d.receive_data(data)
     return [f for f in items if isinstance(f, Frame)]
 
@@ -134,7 +134,6 @@ def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
 
 SUBSCRIBER = r"""
 import json, sys, time
-sys.path[:0] = sys.argv[3].split("|")
 from ifi_client import Client
 port, count = int(sys.argv[1]), int(sys.argv[2])
 seqs = []
@@ -160,9 +159,7 @@ with c:
 
 
 def spawn_subscriber(port: int, count: int) -> subprocess.Popen:
-    paths = "|".join([str(Path(__file__).parent.parent), str(Path(__file__).parent.parent
-                                                             / "clients" / "python")])
-    return subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(port), str(count), paths],
+    return subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(port), str(count)],
                             stdout=subprocess.PIPE, text=True, env=ENV)
 
 
@@ -438,7 +435,7 @@ def test_ifi_watch_json_lines(tmp_path, procs) -> None:
     start(procs, tmp_path, serve_args("--simulate", port=port))
     with client(port) as c:
         wait_for(lambda: gateway_alive(c), what="gateway")
-    p = subprocess.run([sys.executable, "-m", "ifi_client.watch", "--json", "--count", "6",
+    p = subprocess.run([sys.executable, "-m", "ifi_client.tools.watch", "--json", "--count", "6",
                         "--mode", "client", "--connect", ep(port), "--no-multicast"],
                        capture_output=True, text=True, timeout=60, env=ENV)
     assert p.returncode == 0, p.stderr

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from ifi_client.messages import (
+
+from ifi_client.protocol.messages import (
     ExtendedFrame,
     LegacyFrame,
     MessageError,
@@ -12,8 +13,7 @@ from ifi_client.messages import (
     decode_message,
     frame_from_dict,
 )
-
-from gateway.protocol import breakers_from_panel, decode_packet
+from ifi_client.protocol.packet import breakers_from_panel, decode_packet
 
 
 def by_byte(values: dict[int, int]) -> bytes:

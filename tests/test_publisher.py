@@ -8,9 +8,9 @@ import time
 
 import zenoh
 from gwutil import ep, free_port, wait_for
-from ifi_client.session import SessionOptions
 
 from gateway.publisher import Publisher
+from ifi_client.client.session import SessionOptions
 
 
 def _listener(port: int, got: list) -> zenoh.Session:

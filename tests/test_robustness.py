@@ -5,10 +5,10 @@ from __future__ import annotations
 import functools
 
 import pytest
-from ifi_client.messages import Frame
 
-from gateway.decoder import Decoder
-from gateway.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import StreamDecoder
 
 PACKETS = 12_000  # ~5 minutes of telemetry
 
@@ -23,7 +23,7 @@ def score(source: str, faults: Faults, seed: int) -> tuple[float, int, int, int]
     sent = sent_packets(source, seed)
     inj = FaultInjector(faults, seed=seed)
     stream = b"".join(inj.apply(p) for p in sent)
-    d = Decoder()
+    d = StreamDecoder()
     out: list = []
     for i in range(0, len(stream), 4096):
         out += d.receive_data(stream[i:i + 4096])

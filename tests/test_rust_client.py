@@ -23,10 +23,10 @@ import pytest
 import zenoh
 from conftest import ROOT
 from gwutil import Collector, GatewayProc, client, ep, free_port, router_config, wait_for
-from ifi_client.messages import decode_message, json_dict
 
-from gateway.protocol import decode_packet
-from gateway.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.messages import decode_message, json_dict
+from ifi_client.protocol.packet import decode_packet
+from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 
 CRATE = ROOT / "clients" / "rust"
 TARGET = Path(os.environ.get("CARGO_TARGET_DIR", CRATE / "target"))
@@ -96,9 +96,9 @@ def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path
             gw = GatewayProc(["--replay", str(capture), "--speed", "8", "--no-multicast",
                               "--name", "xlang", "--mode", "client", "--connect", ep(port)],
                              tmp_path / "gw.log")
-            from gateway.decoder import Decoder
+            from ifi_client.protocol.stream import StreamDecoder
 
-            want = [f for f in Decoder().receive_data(capture.read_bytes())
+            want = [f for f in StreamDecoder().receive_data(capture.read_bytes())
                     if hasattr(f, "FRAME")]
             assert len(want) > 200
             wait_for(lambda: len(py) >= len(want) and len(rust_lines) >= len(want),
@@ -152,7 +152,7 @@ def test_rust_latest_gateways_and_health_against_the_python_gateway(examples: Pa
 @pytest.mark.parametrize("source", ["rc", "oi"])
 def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, tmp_path: Path,
                                                                source: str) -> None:
-    from gateway.decoder import Decoder
+    from ifi_client.protocol.stream import StreamDecoder
 
     for seed in range(6):
         sim = Simulator(source=source, seed=seed)
@@ -161,7 +161,7 @@ def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, t
         capture = tmp_path / f"cap{seed}.bin"
         capture.write_bytes(stream)
         chunk = 1 + seed * 37
-        d = Decoder()
+        d = StreamDecoder()
         items: list = []
         for i in range(0, len(stream), chunk):
             items += d.receive_data(stream[i:i + chunk])

@@ -9,12 +9,12 @@ from typing import Any
 import msgpack
 import pytest
 from conftest import SCHEMAS, VECTOR_FILES, VECTORS, chunk_sizes, feed, load_vectors, vector_params
-from ifi_client.messages import Frame, MessageError, decode_message, json_dict, unpack
 from jsonschema import Draft202012Validator
 from referencing import Registry, Resource
 
-from gateway.decoder import Decoder, Event, UndefinedFrameReceived
-from gateway.protocol import decode_packet
+from ifi_client.protocol.messages import Frame, MessageError, decode_message, json_dict, unpack
+from ifi_client.protocol.packet import decode_packet
+from ifi_client.protocol.stream import Event, StreamDecoder, UndefinedFrameReceived
 
 MESSAGE_KINDS = ("oi", "legacy", "extended", "status", "raw", "health")
 
@@ -101,13 +101,13 @@ def _outputs(items: list) -> list[dict[str, Any]]:
 @pytest.mark.parametrize("case", vector_params("stream"))
 def test_stream_vector(case: dict[str, Any]) -> None:
     chunks = [bytes.fromhex(c) for c in case["chunks"]]
-    d = Decoder(source=case["source"])
+    d = StreamDecoder(source=case["source"])
     items: list = []
     for c in chunks:
         items += d.receive_data(c)
     items += d.end_of_stream()
     assert _outputs(items) == case["frames"]
-    names = [type(i).__name__ for i in items if isinstance(i, Event)
+    names = [type(i).__name__ for i in items if isinstance(i, Event) and not isinstance(i, Frame)
              and type(i).__name__ != "BytesDiscarded"]
     assert names == case["events"]
     s = d.stats
@@ -121,7 +121,7 @@ def test_stream_vector(case: dict[str, Any]) -> None:
 def test_stream_vector_at_every_chunk_size(case: dict[str, Any]) -> None:
     data = b"".join(bytes.fromhex(c) for c in case["chunks"])
     for size in chunk_sizes(data):
-        d = Decoder(source=case["source"])
+        d = StreamDecoder(source=case["source"])
         items = feed(d, data, max(size, 1)) + d.end_of_stream()
         assert _outputs(items) == case["frames"], f"chunk size {size}"
 

@@ -13,17 +13,17 @@ from pathlib import Path
 import serial
 import zenoh
 from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
-from ifi_client.messages import Frame
 
-from gateway.decoder import Decoder
-from gateway.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import StreamDecoder
 
 
 def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> None:
     port = free_port()
     router = zenoh.open(router_config(port))
     link = tmp_path / "ttyIFI0"
-    vpty = subprocess.Popen([sys.executable, "-m", "ifi_client.vpty", "--link", str(link),
+    vpty = subprocess.Popen([sys.executable, "-m", "ifi_client.tools.pty", "--link", str(link),
                              "--mode", "client", "--connect", ep(port), "--no-multicast"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     gw = None
@@ -49,7 +49,7 @@ def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> 
                 got += ser.read(4096)
             wait_for(lambda: len(other) >= 120, what="the other subscriber's packets")
             published = [m.raw for m in other.items]
-            d = Decoder()
+            d = StreamDecoder()
             frames = [f.raw for f in d.receive_data(bytes(got)) + d.end_of_stream()
                       if isinstance(f, Frame)]
             assert frames == published
@@ -94,7 +94,7 @@ def read_available(fd: int) -> bytes:
 
 
 def test_unread_packets_go_stale_whole_not_torn() -> None:
-    from ifi_client.vpty import MAX_BACKLOG, VirtualPort
+    from ifi_client.tools.pty import MAX_BACKLOG, VirtualPort
 
     port = VirtualPort()
     try:
@@ -118,7 +118,7 @@ def test_unread_packets_go_stale_whole_not_torn() -> None:
 
 
 def test_a_program_that_pauses_mid_packet_never_reads_a_torn_one() -> None:
-    from ifi_client.vpty import VirtualPort
+    from ifi_client.tools.pty import VirtualPort
 
     port = VirtualPort()
     fd = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)

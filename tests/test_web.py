@@ -14,10 +14,11 @@ from pathlib import Path
 
 import pytest
 from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, wait_for
-from ifi_client.messages import LegacyFrame, StatusFrame
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
+
+from ifi_client.protocol.messages import LegacyFrame, StatusFrame
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -50,7 +51,7 @@ def test_dashboard_shows_published_values_alarms_and_stale(tmp_path, browser) ->
         with client(zport) as c:
             got = Collector()
             c.subscribe("*", callback=got, history=False)
-            web = subprocess.Popen([sys.executable, "-m", "gateway.web", "--bind",
+            web = subprocess.Popen([sys.executable, "-m", "ifi_client.tools.web", "--bind",
                                     f"127.0.0.1:{http}", "--mode", "client", "--connect",
                                     ep(zport), "--no-multicast"], env=ENV,
                                    stderr=subprocess.PIPE, text=True)

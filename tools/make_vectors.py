@@ -9,21 +9,17 @@ vectors do not merely agree with whatever the code does.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import msgpack
 
+from ifi_client.protocol.messages import Frame, Health, RawPacket, json_dict
+from ifi_client.protocol.packet import decode_packet
+from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import Event, StreamDecoder
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "clients" / "python")]
-
-from ifi_client.messages import Frame, Health, RawPacket, json_dict  # noqa: E402
-
-from gateway.decoder import Decoder, Event  # noqa: E402
-from gateway.protocol import decode_packet  # noqa: E402
-from gateway.simulator import FaultInjector, Faults, Simulator  # noqa: E402
-
 OUT = ROOT / "schemas" / "vectors"
 T0 = 1_765_000_000_000_000_000  # a fixed receive time for every vector
 
@@ -189,13 +185,13 @@ def _outputs(items: list) -> list[dict[str, Any]]:
 
 
 def _event_names(items: list) -> list[str]:
-    return [type(i).__name__ for i in items if isinstance(i, Event)
+    return [type(i).__name__ for i in items if isinstance(i, Event) and not isinstance(i, Frame)
             and type(i).__name__ != "BytesDiscarded"]
 
 
 def stream_case(name: str, chunks: list[bytes], source: str = "auto",
                 note: str = "") -> dict[str, Any]:
-    d = Decoder(source=source)
+    d = StreamDecoder(source=source)
     items: list = []
     for c in chunks:
         items += d.receive_data(c)

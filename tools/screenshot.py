@@ -20,7 +20,7 @@ from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 
 ROOT = Path(__file__).resolve().parent.parent
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "clients" / "python")])}
+ENV = dict(os.environ)
 
 
 def free_port() -> int:
@@ -41,7 +41,8 @@ def main() -> None:
                            args.source, "--no-multicast", "--listen",
                            f"tcp/127.0.0.1:{zport}", "--log-level", "warning"], env=ENV)
     time.sleep(1.5)
-    web = subprocess.Popen([sys.executable, "-m", "gateway.web", "--bind", f"127.0.0.1:{http}",
+    web = subprocess.Popen([sys.executable, "-m", "ifi_client.tools.web",
+                            "--bind", f"127.0.0.1:{http}",
                             "--mode", "client", "--connect", f"tcp/127.0.0.1:{zport}",
                             "--no-multicast"], env=ENV)
     opts = webdriver.ChromeOptions()

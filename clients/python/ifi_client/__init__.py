@@ -1,9 +1,22 @@
-"""Typed telemetry from ifi-gateway: the message types, and (later) a Zenoh client."""
+"""Typed telemetry from ifi-gateway.
 
-from ifi_client.messages import (
+Three layers, each importing only the ones above it in this list:
+
+* ``ifi_client.protocol``: the wire contract, pure (layouts, messages, ``decode_packet``,
+  ``StreamDecoder``, recordings, the simulator, key expressions);
+* ``ifi_client.client``: the Zenoh client (``Client``, ``Subscription``);
+* ``ifi_client.tools``: ``ifi-watch``, ``ifi-pty``, ``ifi-decode``, ``ifi-web``.
+
+The names below load without Zenoh; ``Client`` and ``Subscription`` import it on first use.
+"""
+
+from ifi_client.protocol.keys import KINDS
+from ifi_client.protocol.layout import SourceMode
+from ifi_client.protocol.messages import (
     FRAME_KINDS,
     MSGPACK_ENCODING,
     AuxFlags,
+    Event,
     ExtendedFrame,
     Frame,
     Health,
@@ -16,12 +29,14 @@ from ifi_client.messages import (
     StatusFrame,
     decode_message,
 )
+from ifi_client.protocol.packet import decode_packet
+from ifi_client.protocol.recording import CaptureError, read_chunks
+from ifi_client.protocol.stream import StreamDecoder
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def __getattr__(name: str) -> object:
-    # The Zenoh client is imported on first use, so the message types load without Zenoh.
     if name in ("Client", "Subscription"):
         from ifi_client import client
 
@@ -31,9 +46,12 @@ def __getattr__(name: str) -> object:
 
 __all__ = [
     "FRAME_KINDS",
+    "KINDS",
     "MSGPACK_ENCODING",
     "AuxFlags",
+    "CaptureError",
     "Client",
+    "Event",
     "ExtendedFrame",
     "Frame",
     "Health",
@@ -43,7 +61,11 @@ __all__ = [
     "MessageError",
     "OiFrame",
     "RawPacket",
+    "SourceMode",
     "StatusFrame",
+    "StreamDecoder",
     "Subscription",
     "decode_message",
+    "decode_packet",
+    "read_chunks",
 ]

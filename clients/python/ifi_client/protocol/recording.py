@@ -8,7 +8,7 @@ decoder the same pieces at the same pace. Format, all integers little-endian:
 
 * an 8-byte header: ``b"IFIREC"`` then format version ``0x00 0x01``;
 * then records: ``u64 rx_time_ns``, ``u16 length``, ``length`` bytes of data. A record of length
-  0 marks a source reset (the device was reopened): the reader yields ``(time, b"")`` so the
+  0 marks a source reset (the device was reopened): the reader yields ``(time, RESET)`` so the
   replay resets its decoder at the same point the live gateway did.
 
 Files are written in append mode and flushed at least once a second; a crash loses at most the
@@ -20,13 +20,28 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Final
 
 MAGIC = b"IFIREC\x00\x01"
 RECORD = struct.Struct("<QH")
 SUFFIX = ".ifirec"
 RAW_CHUNK = 65536
+
+
+@dataclass(frozen=True, slots=True)
+class Reset:
+    """The type of ``RESET``: the source was reopened here; start the decoder afresh."""
+
+    def __repr__(self) -> str:
+        return "RESET"
+
+
+RESET: Final = Reset()
+
+#: What a read gives: the bytes that arrived (maybe none), or RESET.
+Chunk = bytes | Reset
 
 
 class CaptureError(Exception):
@@ -46,9 +61,9 @@ def capture_files(path: str | os.PathLike[str]) -> list[Path]:
     return [p]
 
 
-def read_chunks(path: str | os.PathLike[str]) -> Iterator[tuple[int, bytes]]:
-    """Yield ``(rx_time_ns, data)`` from a raw capture, a recording or a recording folder.
-    An empty ``data`` marks a source reset."""
+def read_chunks(path: str | os.PathLike[str]) -> Iterator[tuple[int, Chunk]]:
+    """Yield ``(rx_time_ns, data)`` from a raw capture, a recording or a recording folder;
+    ``data`` is ``RESET`` where the source was reopened."""
     for f in capture_files(path):
         try:
             fh = open(f, "rb")
@@ -74,7 +89,7 @@ def is_recording(path: str | os.PathLike[str]) -> bool:
         return fh.read(len(MAGIC)) == MAGIC
 
 
-def _records(fh: BinaryIO) -> Iterator[tuple[int, bytes]]:
+def _records(fh: BinaryIO) -> Iterator[tuple[int, Chunk]]:
     size = RECORD.size
     while True:
         head = fh.read(size)
@@ -84,7 +99,7 @@ def _records(fh: BinaryIO) -> Iterator[tuple[int, bytes]]:
         data = fh.read(length)
         if len(data) < length:
             return  # torn by a crash or power cut
-        yield t, data
+        yield t, data if length else RESET
 
 
 class RecordingWriter:
@@ -113,10 +128,10 @@ class RecordingWriter:
         self._fh, self._size, self.path = fh, len(MAGIC), path
         return fh
 
-    def write(self, t_ns: int, data: bytes) -> None:
-        """Record one read (``data`` may be b"" to mark a reset). Long reads are split."""
+    def write(self, t_ns: int, data: Chunk) -> None:
+        """Record one read, or a reset. Long reads are split."""
         fh = self._fh or self._open(t_ns)
-        view = memoryview(data)
+        view = memoryview(b"" if isinstance(data, Reset) else data)
         while True:
             piece = view[:0xFFFF]
             fh.write(RECORD.pack(t_ns, len(piece)))

@@ -1,14 +1,44 @@
-"""The Dashboard port's packet layouts, and the pure function that turns 26 bytes into a frame.
+"""The pure function that turns one 26-byte packet into a typed frame.
 
-Offsets are 0-based (PROTOCOL.md numbers bytes 1-26: offset = byte - 1). Nothing here looks at
-sync or at more than one packet; that is the job of ``gateway.decoder``.
+Nothing here looks at sync or at more than one packet; that is the job of ``stream``.
 """
 
 from __future__ import annotations
 
 from operator import itemgetter
 
-from ifi_client.messages import (
+from ifi_client.protocol.layout import (
+    AUX_OFFSET,
+    CHECKSUM_A_OFFSET,
+    CHECKSUM_B_OFFSET,
+    CTRL_A_OFFSET,
+    CTRL_B_OFFSET,
+    CTRL_C_OFFSET,
+    EXT_CONFIG1_OFFSET,
+    EXT_CONFIG2_OFFSET,
+    EXT_PWM15_OFFSET,
+    EXT_PWM16_OFFSET,
+    EXT_USER_BYTE_OFFSETS,
+    EXT_USER_CMD_OFFSET,
+    LED1_OFFSET,
+    LED2_OFFSET,
+    LEGACY_PWM_OFFSETS,
+    OI_PORT_OFFSETS,
+    PACKET_NUMBER_OFFSET,
+    STATUS_BACKUP_BATTERY_OFFSET,
+    STATUS_MAIN_BATTERY_OFFSET,
+    STATUS_MASTER_ERROR_OFFSET,
+    STATUS_RC_VERSION_OFFSET,
+    STATUS_USER_ERROR_OFFSET,
+    STATUS_USER_WARNING_OFFSET,
+    SWITCHES_A_OFFSET,
+    SWITCHES_B_OFFSET,
+    TYPE_EXTENDED,
+    TYPE_LEGACY,
+    TYPE_STATUS,
+    USER_BYTE2_OFFSET,
+)
+from ifi_client.protocol.messages import (
     AUX_TABLE,
     DEFAULT_BATTERY_SCALE,
     LEDS_TABLE,
@@ -19,61 +49,6 @@ from ifi_client.messages import (
     OiFrame,
     StatusFrame,
 )
-
-PACKET_SIZE = 26
-SYNC = b"\xff\xff"
-
-# Bytes every packet has, whatever the mode.
-CTRL_A_OFFSET = 7
-CTRL_B_OFFSET = 9
-CTRL_C_OFFSET = 11
-PACKET_NUMBER_OFFSET = 13
-CHECKSUM_A_OFFSET = 15
-CHECKSUM_B_OFFSET = 17
-
-# Frame-type bits: (CTRL_C bit 7) << 1 | (CTRL_A bit 4).
-TYPE_LEGACY = 0b00
-TYPE_EXTENDED = 0b01
-TYPE_UNDEFINED = 0b10
-TYPE_STATUS = 0b11
-TYPE_NAMES = {TYPE_LEGACY: "legacy", TYPE_EXTENDED: "extended", TYPE_STATUS: "status",
-              TYPE_UNDEFINED: "undefined"}
-
-# OI -> RC: (x, y, wheel, aux) offsets of ports 1-4, and the switch bytes.
-OI_PORT_OFFSETS = ((4, 12, 19, 23), (2, 10, 18, 22), (8, 16, 21, 25), (6, 14, 20, 24))
-SWITCHES_A_OFFSET = 3  # bits 0-3 port 1, bits 4-7 port 3 (trigger, top, aux1, aux2)
-SWITCHES_B_OFFSET = 5  # bits 0-3 port 2, bits 4-7 port 4
-
-# RC -> OI, bytes shared by the three frames.
-LED2_OFFSET = 3
-USER_BYTE2_OFFSET = 5
-LED1_OFFSET = 19
-AUX_OFFSET = 25
-
-LEGACY_PWM_OFFSETS = (2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 21, 22, 23, 24)  # PWM 1-14
-
-EXT_PWM15_OFFSET = 2
-EXT_PWM16_OFFSET = 4
-EXT_USER_BYTE_OFFSETS = (16, 5, 8, 10, 12, 14)  # user bytes 1-6
-EXT_CONFIG1_OFFSET = 22
-EXT_USER_CMD_OFFSET = 23
-EXT_CONFIG2_OFFSET = 24
-
-STATUS_RC_VERSION_OFFSET = 6
-STATUS_MAIN_BATTERY_OFFSET = 16
-STATUS_BACKUP_BATTERY_OFFSET = 18
-STATUS_MASTER_ERROR_OFFSET = 22
-STATUS_USER_ERROR_OFFSET = 23
-STATUS_USER_WARNING_OFFSET = 24
-
-
-def frame_type(packet: bytes | bytearray, start: int = 0) -> int:
-    """The two frame-type bits of the packet at ``start`` as one of the ``TYPE_*`` codes."""
-    return (packet[start + CTRL_C_OFFSET] >> 6 & 2) | (packet[start + CTRL_A_OFFSET] >> 4 & 1)
-
-
-def team_of(packet: bytes | bytearray, start: int = 0) -> int:
-    return (packet[start + CTRL_A_OFFSET] & 0x0F) << 8 | packet[start + CTRL_B_OFFSET]
 
 
 def breakers_from_panel(d1: int, d2: int, d3: int, d4: int) -> tuple[int, ...]:

@@ -1,17 +1,11 @@
-"""Offline output formats: JSON lines and flattened CSV."""
+"""Offline output formats beyond JSON lines (which ``ifi_client.tools.decode`` writes): CSV."""
 
 from __future__ import annotations
 
 import csv
 from typing import Any, TextIO
 
-import orjson
-from ifi_client.messages import Frame, json_dict
-
-
-def frame_json(frame: Frame) -> bytes:
-    """One JSON line (no newline)."""
-    return orjson.dumps(json_dict(frame))
+from ifi_client.protocol.messages import Frame, json_dict
 
 
 def flatten(d: dict[str, Any]) -> dict[str, Any]:

@@ -1,5 +1,8 @@
 """Typed messages published by ifi-gateway, defined once for the gateway and its clients.
 
+Frames are events: ``Frame`` derives from ``Event``, the base of everything the stream decoder
+returns, so one ``match`` handles a decoder's output. Every message is read-only (frozen).
+
 Every message travels as a msgpack map with string keys. The key order of ``to_dict`` is the
 canonical order of ``schemas/`` (and of the Rust structs), so that Python and Rust write the same
 bytes for the same message. The frame classes are plain slotted dataclasses: the gateway builds
@@ -9,6 +12,7 @@ immutable named tuples shared from lookup tables.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, NamedTuple, get_type_hints
 
@@ -90,12 +94,17 @@ def _pack(d: dict[str, Any]) -> bytes:
     return msgpack.packb(d, use_bin_type=True)
 
 
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Base class of everything ``StreamDecoder.receive_data`` returns, frames included."""
+
+
 class MessageError(ValueError):
     """A payload that is not a valid ifi-gateway message; the text says which field failed."""
 
 
-@dataclass(slots=True)
-class Frame:
+@dataclass(frozen=True, slots=True)
+class Frame(Event):
     """Fields common to every frame. ``seq`` counts accepted packets on one link and is shared by
     every message made from the same packet; ``rx_time_ns`` is when the packet's last byte was
     read (ns since the Unix epoch), stamped by the gateway's I/O shell."""
@@ -149,7 +158,7 @@ class Frame:
         raise NotImplementedError
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class OiFrame(Frame):
     """OI -> RC packet (jumper on OI). Byte map (1-based): 3 p2 X, 4 SWITCHES_A, 5 p1 X,
     6 SWITCHES_B, 7 p4 X, 8 CTRL_A, 9 p3 X, 10 CTRL_B, 11 p2 Y, 12 CTRL_C, 13 p1 Y, 14 PACKET
@@ -172,7 +181,7 @@ class OiFrame(Frame):
         out["switches_b"] = self.switches_b
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class _RcFrame(Frame):
     led1: int = 0
     led2: int = 0
@@ -188,7 +197,7 @@ class _RcFrame(Frame):
         out["aux_flags"] = _AUX_DICTS[self.aux_flags].copy()
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class LegacyFrame(_RcFrame):
     """RC -> OI frame 1 (CTRL_C bit 7 = 0, CTRL_A bit 4 = 0). Byte map: 3 PWM1, 4 LED2, 5 PWM2,
     6 user byte 2, 7 PWM3, 9 PWM4, 11 PWM5, 13 PWM6, 15 PWM7, 17 PWM8, 19 PWM9, 20 LED1,
@@ -205,7 +214,7 @@ class LegacyFrame(_RcFrame):
         self._add_rc(out)
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class ExtendedFrame(_RcFrame):
     """RC -> OI frame 2 (CTRL_C bit 7 = 0, CTRL_A bit 4 = 1). Byte map: 3 PWM15, 4 LED2, 5 PWM16,
     6 user byte 2, 7 zero, 9/11/13/15 user bytes 3-6, 17 user byte 1, 19 zero, 20 LED1, 21 zero,
@@ -235,7 +244,7 @@ class ExtendedFrame(_RcFrame):
         self._add_rc(out)
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class StatusFrame(_RcFrame):
     """RC -> OI frame 3 (CTRL_C bit 7 = 1, CTRL_A bit 4 = 1). Byte map: 4 LED2, 6 user byte 2,
     7 RC version, 17 main battery, 19 backup battery, 20 LED1, 23 master error, 24 user error,
@@ -271,7 +280,7 @@ FRAME_CLASSES: dict[str, type[Frame]] = {
 }
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class RawPacket:
     """``<prefix>/<team>/raw``: every accepted packet, in order, as the 26 bytes that arrived."""
 
@@ -289,7 +298,7 @@ class RawPacket:
         return _pack(self.to_dict())
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Health:
     """``<prefix>/gateway/<name>/health``, published once a second by every gateway."""
 
@@ -337,6 +346,21 @@ def json_dict(msg: Message) -> dict[str, Any]:
     if "raw" in d:
         d["raw"] = d["raw"].hex()
     return d
+
+
+try:  # orjson where installed (the gateway has it): the same bytes, several times faster
+    from orjson import dumps as _orjson_dumps
+except ImportError:  # pragma: no cover - the laptop install
+    _orjson_dumps = None
+
+
+def json_line(msg: Message) -> bytes:
+    """One compact JSON line (no newline) of ``json_dict(msg)``: the form of ``decode``
+    output and ``ifi-watch --json``."""
+    d = json_dict(msg)
+    if _orjson_dumps is not None:
+        return _orjson_dumps(d)
+    return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
 
 _FRAME_HINTS = {
     cls: {f.name: get_type_hints(cls)[f.name] for f in fields(cls)}

@@ -25,9 +25,7 @@ import random
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from ifi_client.messages import DEFAULT_BATTERY_SCALE
-
-from gateway.protocol import (
+from ifi_client.protocol.layout import (
     AUX_OFFSET,
     CHECKSUM_A_OFFSET,
     CHECKSUM_B_OFFSET,
@@ -56,6 +54,7 @@ from gateway.protocol import (
     SWITCHES_B_OFFSET,
     USER_BYTE2_OFFSET,
 )
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
 
 PACKET_PERIOD_S = 0.0262  # one controller loop
 PACKET_RATE_HZ = 1 / PACKET_PERIOD_S

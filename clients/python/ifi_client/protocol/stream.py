@@ -1,10 +1,9 @@
 """Sans-IO decoder for the Dashboard port: bytes in, frames and events out.
 
 No clock, no port, no Zenoh: the caller passes bytes in whatever pieces its reads return, with
-the time they arrived, and gets back a list holding the decoded frames (``ifi_client`` message
-objects, stamped with ``seq`` and that time) and ``Event`` objects for everything else. Frames
-are not wrapped in an event because the live path builds tens of thousands a second. Wire data
-never makes it raise.
+the time they arrived, and gets back a list of ``Event`` objects in stream order: the decoded
+frames (``Frame`` is an ``Event``, stamped with ``seq`` and that time) and events for
+everything else. Wire data never makes it raise.
 
 How it keeps sync. The line has no checksum and no escaping, and ``FF FF`` appears inside data
 (unplugged joysticks read 255; PWMs sit at 255), so a marker alone proves nothing. The decoder
@@ -39,10 +38,9 @@ the frame-type bits either change (RC: three interlaced frames) or stay constant
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Final
 
-from ifi_client.messages import DEFAULT_BATTERY_SCALE, Frame
-
-from gateway.protocol import (
+from ifi_client.protocol.layout import (
     CTRL_A_OFFSET,
     CTRL_B_OFFSET,
     CTRL_C_OFFSET,
@@ -50,9 +48,11 @@ from gateway.protocol import (
     PACKET_SIZE,
     SYNC,
     TYPE_UNDEFINED,
-    decode_packet,
+    SourceMode,
     frame_type,
 )
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Event
+from ifi_client.protocol.packet import decode_packet
 
 LOCK_PACKETS = 3
 RESOLVE_PACKETS = 8
@@ -61,12 +61,7 @@ RIVAL_WINDOW = 2 * 26  # bytes after a valid candidate searched for a better pha
 BACKFILL_BYTES = 6 * 26  # how far back stranded packets are looked for
 MAX_PACKET_STEP = 8  # a few whole packets may be lost on the radio link
 
-SOURCES = ("auto", "rc", "oi")
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Base class of everything ``Decoder.receive_data`` returns."""
+SOURCES = tuple(m.value for m in SourceMode)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +99,7 @@ class TeamChanged(Event):
 
 @dataclass(frozen=True, slots=True)
 class SourceDetected(Event):
-    source: str  # "rc" or "oi"
+    source: SourceMode  # RC or OI
 
 
 def _new_packet_counts() -> dict[str, int]:
@@ -129,22 +124,41 @@ class DecoderStats:
         return sum(self.packets.values())
 
 
-_NEED_MORE = None
+class _NeedData:
+    """The type of ``NEED_DATA``: a check that cannot be decided on the bytes so far."""
+
+    _instance: _NeedData | None = None
+
+    def __new__(cls) -> _NeedData:
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __repr__(self) -> str:
+        return "NEED_DATA"
+
+    def __bool__(self) -> bool:
+        raise TypeError("NEED_DATA has no truth value: compare with `is NEED_DATA`")
 
 
-class Decoder:
+NEED_DATA: Final = _NeedData()
+
+
+class StreamDecoder:
     """Turns a Dashboard-port byte stream into frames. See the module docstring."""
 
     def __init__(
         self,
-        source: str = "auto",
+        source: SourceMode | str = SourceMode.AUTO,
         battery_scale: float = DEFAULT_BATTERY_SCALE,
         first_seq: int = 0,
     ) -> None:
-        if source not in SOURCES:
-            raise ValueError(f"source must be one of {', '.join(SOURCES)}, not {source!r}")
-        self.source = source
-        self.detected: str | None = None if source == "auto" else source
+        try:
+            self.source = SourceMode(source)
+        except ValueError:
+            valid = ", ".join(SOURCES)
+            raise ValueError(f"source must be one of {valid}, not {source!r}") from None
+        self.detected: SourceMode | None = None if self.source is SourceMode.AUTO else self.source
         self.battery_scale = battery_scale
         self.stats = DecoderStats()
         self.next_seq = first_seq
@@ -181,10 +195,10 @@ class Decoder:
 
     def receive_data(
         self, data: bytes | bytearray | memoryview, rx_time_ns: int = 0
-    ) -> list[Frame | Event]:
+    ) -> list[Event]:
         """Feed bytes that arrived at ``rx_time_ns``; returns, in stream order, a ``Frame`` for
         each packet they complete and an ``Event`` for everything else."""
-        events: list[Frame | Event] = []
+        events: list[Event] = []
         if not data:
             return events
         self._buf += data
@@ -203,11 +217,11 @@ class Decoder:
             elif not self._hunt(events):
                 return
 
-    def end_of_stream(self) -> list[Frame | Event]:
+    def end_of_stream(self) -> list[Event]:
         """The input has ended (end of a capture): decide everything still waiting on bytes
         that will never come. Held packets of an undecided ``auto`` stream are released as RC
         unless three or more of them share one frame type, which only an OI stream does."""
-        events: list[Frame | Event] = []
+        events: list[Event] = []
         self._eof = True
         try:
             self._process(events, self._chunk_ends[-1][1] if self._chunk_ends else 0)
@@ -215,7 +229,8 @@ class Decoder:
             self._eof = False
         if self._held:
             types = {frame_type(r) for _, r, _ in self._held}
-            self._decide("oi" if len(types) == 1 and len(self._held) >= 3 else "rc", events)
+            oi = len(types) == 1 and len(self._held) >= 3
+            self._decide(SourceMode.OI if oi else SourceMode.RC, events)
         # Nothing more is coming: drop what is left, and the lock with it, so bytes fed after
         # this start afresh instead of completing a packet that was already given up on.
         self._drop_buffer(events)
@@ -253,7 +268,7 @@ class Decoder:
         channel = self._channel
         oi_type = self._oi_type
         holding = self.detected is None
-        is_oi = self.detected == "oi"
+        is_oi = self.detected is SourceMode.OI
         scale = self.battery_scale
         counts = self.stats.packets
         start = q = self._last_start + PACKET_SIZE
@@ -280,7 +295,7 @@ class Decoder:
                 if holding:
                     self._accept(q, events, t)
                     holding = self.detected is None
-                    is_oi = self.detected == "oi"
+                    is_oi = self.detected is SourceMode.OI
                     oi_type = self._oi_type
                 else:
                     # Packets in lock are contiguous: nothing to discard, nothing shared.
@@ -326,21 +341,21 @@ class Decoder:
                 return False
             self._pos = p
             chain = self._is_chain(p)
-            if chain is _NEED_MORE:
+            if chain is NEED_DATA:
                 return False
             if not chain:
                 self.stats.candidates_rejected += 1
                 self._pos = p + 1
                 continue
             best = self._resolve(p)
-            if best is _NEED_MORE:
+            if best is NEED_DATA:
                 return False
             start, count = best
             team = self._team_at(start)
             if team == 0xFFF or (self.team is not None and team != self.team):
                 # Another robot, or a phase made of data bytes: demand the longer proof first.
                 count = self._valid_run(start, RESOLVE_PACKETS)
-                if count is _NEED_MORE:
+                if count is NEED_DATA:
                     return False
                 if self._score(start, count)[:2] < (RESOLVE_PACKETS, RESOLVE_PACKETS - 2):
                     self.stats.candidates_rejected += 1
@@ -349,14 +364,14 @@ class Decoder:
             self._lock(start, count, events)
             return True
 
-    def _is_chain(self, p: int) -> bool | None:
+    def _is_chain(self, p: int) -> bool | _NeedData:
         """Whether ``p`` starts a chain of ``LOCK_PACKETS`` consistent packets; None if the
-        bytes so far are consistent but too few to tell."""
+        bytes so far are consistent but too few to tell: NEED_DATA."""
         count = self._valid_run(p, LOCK_PACKETS)
-        return _NEED_MORE if count is _NEED_MORE else count == LOCK_PACKETS
+        return NEED_DATA if count is NEED_DATA else count == LOCK_PACKETS
 
-    def _valid_run(self, p: int, limit: int, partial: bool = False) -> int | None:
-        """How many consistent packets follow from ``p`` (up to ``limit``), or None when the
+    def _valid_run(self, p: int, limit: int, partial: bool = False) -> int | _NeedData:
+        """How many consistent packets follow from ``p`` (up to ``limit``), or NEED_DATA when the
         run is still consistent but the buffer ends before ``limit`` packets (unless
         ``partial`` or at end of stream: then the count so far)."""
         buf = self._buf
@@ -375,7 +390,7 @@ class Decoder:
                 if q + CTRL_B_OFFSET < n and team >= 0 and (
                         (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]) != team:
                     return i
-                return i if partial or self._eof else _NEED_MORE
+                return i if partial or self._eof else NEED_DATA
             if buf[q] != 0xFF or buf[q + 1] != 0xFF:
                 return i
             t = (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]
@@ -389,10 +404,10 @@ class Decoder:
                 return i
             last_pn = pn
             ft = frame_type(buf, q)
-            if src == "rc" and ft == TYPE_UNDEFINED:
+            if src is SourceMode.RC and ft == TYPE_UNDEFINED:
                 return i
             types.add(ft)
-            if src == "oi" and len(types) > 1:
+            if src is SourceMode.OI and len(types) > 1:
                 return i
         return limit
 
@@ -410,10 +425,10 @@ class Decoder:
             if (buf[q + PACKET_NUMBER_OFFSET] - buf[q - PACKET_SIZE + PACKET_NUMBER_OFFSET])
             & 0xFF == 1
         )
-        kinds = len({frame_type(buf, q) for q in starts}) if self.detected == "rc" else 0
+        kinds = len({frame_type(buf, q) for q in starts}) if self.detected is SourceMode.RC else 0
         return count, ones, kinds, self._team_at(p) != 0xFFF
 
-    def _resolve(self, p: int) -> tuple[int, int] | None:
+    def _resolve(self, p: int) -> tuple[int, int] | _NeedData:
         """``p`` starts a valid chain; pick between it and any rival phase that starts within
         the next two packets (the first true packet after ``p`` may be the damaged one)."""
         buf = self._buf
@@ -425,8 +440,8 @@ class Decoder:
                 q = buf.find(SYNC, q + 1, end + 1)
                 continue
             chain = self._is_chain(q)
-            if chain is _NEED_MORE:
-                return _NEED_MORE
+            if chain is NEED_DATA:
+                return NEED_DATA
             if chain:
                 rivals.append(q)
             q = buf.find(SYNC, q + 1, end + 1)
@@ -436,7 +451,7 @@ class Decoder:
         still_open: list[tuple[int, int]] = []
         for cand in [p, *rivals]:
             count = self._valid_run(cand, RESOLVE_PACKETS)
-            if count is _NEED_MORE:
+            if count is NEED_DATA:
                 still_open.append((self._valid_run(cand, RESOLVE_PACKETS, partial=True), cand))
             else:
                 finished.append((self._score(cand, count), cand))
@@ -446,7 +461,7 @@ class Decoder:
             if len(still_open) == 1 and still_open[0][0] > best_done:
                 count, start = still_open[0]
                 return start, count
-            return _NEED_MORE
+            return NEED_DATA
         (count, *_), start = max(finished, key=lambda f: (f[0], -f[1]))
         return start, count
 
@@ -460,7 +475,7 @@ class Decoder:
         self._channel = buf[start + CTRL_C_OFFSET] & 0x3F
         self.stats.locks += 1
         events.append(SyncAcquired(team, count))
-        if self.detected == "oi" and self._oi_type < 0:
+        if self.detected is SourceMode.OI and self._oi_type < 0:
             self._oi_type = frame_type(buf, start)
         self._locked = True
         self._backfill(start, team, events)
@@ -487,7 +502,7 @@ class Decoder:
             ft = frame_type(buf, q)
             if (self._team_at(q) == team and 0 < step < span
                     and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel
-                    and not (self.detected == "rc" and ft == TYPE_UNDEFINED)
+                    and not (self.detected is SourceMode.RC and ft == TYPE_UNDEFINED)
                     and (self._oi_type < 0 or ft == self._oi_type)):
                 self._accept(q, events, self._time_at(q + PACKET_SIZE))
                 lo_pn = buf[q + PACKET_NUMBER_OFFSET]
@@ -515,7 +530,8 @@ class Decoder:
             self._emit(seq, raw, rx_time_ns, events)
 
     def _emit(self, seq: int, raw: bytes, rx_time_ns: int, events: list) -> None:
-        frame = decode_packet(raw, self.detected == "oi", seq, rx_time_ns, self.battery_scale)
+        frame = decode_packet(raw, self.detected is SourceMode.OI, seq, rx_time_ns,
+                              self.battery_scale)
         if frame is None:
             self.stats.packets["undefined"] += 1
             events.append(UndefinedFrameReceived(seq, (raw[7] & 0x0F) << 8 | raw[9], raw,
@@ -528,13 +544,13 @@ class Decoder:
         self._held.append((seq, raw, rx_time_ns))
         types = {frame_type(r) for _, r, _ in self._held}
         if len(types) > 1:
-            self._decide("rc", events)
+            self._decide(SourceMode.RC, events)
         elif len(self._held) >= DETECT_PACKETS:
-            self._decide("oi", events)
+            self._decide(SourceMode.OI, events)
 
-    def _decide(self, source: str, events: list) -> None:
+    def _decide(self, source: SourceMode, events: list) -> None:
         self.detected = source
-        if source == "oi":
+        if source is SourceMode.OI:
             self._oi_type = frame_type(self._held[0][1])
         events.append(SourceDetected(source))
         held, self._held = self._held, []

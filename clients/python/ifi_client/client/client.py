@@ -22,10 +22,11 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from ifi_client.messages import FRAME_KINDS, Health, Message, MessageError, decode_message
-from ifi_client.session import SessionConfigError, SessionOptions
+from ifi_client.client.session import SessionConfigError, SessionOptions
+from ifi_client.protocol import keys
+from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
+from ifi_client.protocol.messages import Health, Message, MessageError, decode_message
 
-KINDS = (*FRAME_KINDS, "raw")
 DEFAULT_QUEUE = 1024
 
 
@@ -96,7 +97,7 @@ class Client:
                  config_file: str | None = None, prefix: str = "ifi") -> None:
         self.options = SessionOptions(mode=mode, connect=list(connect), listen=list(listen),
                                       multicast=multicast, config_file=config_file)
-        self.prefix = prefix.strip("/")
+        self.prefix = keys.check_prefix(prefix)
         self.session = zenoh.open(self.options.to_config())
         self._subs: list[Subscription] = []
 
@@ -114,9 +115,7 @@ class Client:
 
     def key(self, frame: str, team: int | str = "*") -> str:
         """The key expression of a frame kind (or ``raw``, or ``*`` for all) for a team."""
-        if frame != "*" and frame not in KINDS:
-            raise ValueError(f"frame must be one of {', '.join(KINDS)} or *, not {frame!r}")
-        return f"{self.prefix}/{team}/{frame}"
+        return keys.frame_key(self.prefix, frame, team)
 
     def subscribe(self, frame: str, team: int | str = "*",
                   callback: Callable[[Message], Any] | None = None, history: bool = True,
@@ -129,15 +128,19 @@ class Client:
         of each matching key arrives at once."""
         sub = Subscription(queue_size)
         deliver = callback if callback is not None else sub._push
-        prefix_len = len(self.prefix) + 1
+        prefix = self.prefix
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            kind = key[prefix_len:].rsplit("/", 1)[-1]
-            if frame == "*" and kind == "raw":
+            parsed = keys.parse_key(prefix, key)
+            if not isinstance(parsed, FrameKey):
+                sub.errors += 1
+                sub.last_error = f"not a telemetry key: {key!r}"
+                return
+            if frame == "*" and parsed.kind == keys.RAW:
                 return
             try:
-                msg = decode_message(sample.payload.to_bytes(), kind)
+                msg = decode_message(sample.payload.to_bytes(), parsed.kind)
             except MessageError as e:
                 sub.errors += 1
                 sub.last_error = f"{key}: {e}"
@@ -163,23 +166,25 @@ class Client:
             raise ValueError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
         for reply in self.session.get(self.key(frame, team), timeout=timeout):
             if reply.ok is not None:
-                kind = str(reply.ok.key_expr).rsplit("/", 1)[-1]
-                return decode_message(reply.ok.payload.to_bytes(), kind)
+                parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
+                if isinstance(parsed, FrameKey) and parsed.kind == frame:
+                    return decode_message(reply.ok.payload.to_bytes(), parsed.kind)
         return None
 
     def gateways(self, timeout: float = 2.0) -> list[str]:
         """Names of the gateways alive now (from their liveliness tokens)."""
         names = []
-        base = f"{self.prefix}/gateway/"
-        for reply in self.session.liveliness().get(base + "*", timeout=timeout):
+        for reply in self.session.liveliness().get(keys.token_key(self.prefix),
+                                                   timeout=timeout):
             if reply.ok is not None:
-                names.append(str(reply.ok.key_expr)[len(base):])
+                parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
+                if isinstance(parsed, GatewayKey) and not parsed.health:
+                    names.append(parsed.name)
         return sorted(set(names))
 
     def health(self, name: str = "*", timeout: float = 2.0) -> Health | None:
         """The latest health message of a gateway (or of any, with ``*``)."""
-        key = f"{self.prefix}/gateway/{name}/health"
-        for reply in self.session.get(key, timeout=timeout):
+        for reply in self.session.get(keys.health_key(self.prefix, name), timeout=timeout):
             if reply.ok is not None:
                 msg = decode_message(reply.ok.payload.to_bytes(), "health")
                 assert isinstance(msg, Health)
@@ -202,7 +207,7 @@ class Client:
             deliver(msg)  # type: ignore[arg-type]
 
         sub._sub = zenoh.ext.declare_advanced_subscriber(
-            self.session, f"{self.prefix}/gateway/{name}/health", on_sample,
+            self.session, keys.health_key(self.prefix, name), on_sample,
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
         self._subs.append(sub)
         return sub

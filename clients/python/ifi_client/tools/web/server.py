@@ -22,11 +22,12 @@ from pathlib import Path
 from typing import Any
 
 from aiohttp import web
-from ifi_client.client import Client, TeamFollower, client_for_tool
-from ifi_client.messages import Frame, Health, StatusFrame, json_dict
-from ifi_client.session import add_tool_arguments
 
-STATIC = Path(__file__).with_name("web_static")
+from ifi_client.client import Client, TeamFollower, client_for_tool
+from ifi_client.client.session import add_tool_arguments
+from ifi_client.protocol.messages import Frame, Health, StatusFrame, json_dict
+
+STATIC = Path(__file__).with_name("static")
 BATTERY_HISTORY_S = 300.0
 
 

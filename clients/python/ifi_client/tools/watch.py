@@ -15,7 +15,8 @@ import time
 from collections.abc import Sequence
 
 from ifi_client.client import Client, client_for_tool
-from ifi_client.messages import (
+from ifi_client.client.session import add_tool_arguments
+from ifi_client.protocol.messages import (
     ExtendedFrame,
     Frame,
     Health,
@@ -25,7 +26,6 @@ from ifi_client.messages import (
     StatusFrame,
     json_dict,
 )
-from ifi_client.session import add_tool_arguments
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05

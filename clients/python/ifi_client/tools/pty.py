@@ -29,8 +29,8 @@ import tty
 from collections.abc import Sequence
 
 from ifi_client.client import TeamFollower, client_for_tool
-from ifi_client.messages import RawPacket
-from ifi_client.session import add_tool_arguments
+from ifi_client.client.session import add_tool_arguments
+from ifi_client.protocol.messages import RawPacket
 
 WIRE_TIME_S = 26 * 10 / 19200  # a packet's time on a 19200 8N1 line
 QUEUE = 256  # packets waiting to be written; beyond that the oldest go

@@ -1,0 +1,75 @@
+"""The Dashboard port's packet layouts: byte offsets and frame-type bits, nothing else.
+
+Offsets are 0-based; ``docs/PROTOCOL.md`` numbers bytes 1-26 as the vendor note does (offset =
+byte - 1) and gives the evidence for each position.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+PACKET_SIZE = 26
+SYNC = b"\xff\xff"
+
+# Bytes every packet has, whatever the mode.
+CTRL_A_OFFSET = 7
+CTRL_B_OFFSET = 9
+CTRL_C_OFFSET = 11
+PACKET_NUMBER_OFFSET = 13
+CHECKSUM_A_OFFSET = 15
+CHECKSUM_B_OFFSET = 17
+
+# Frame-type bits: (CTRL_C bit 7) << 1 | (CTRL_A bit 4).
+TYPE_LEGACY = 0b00
+TYPE_EXTENDED = 0b01
+TYPE_UNDEFINED = 0b10
+TYPE_STATUS = 0b11
+TYPE_NAMES = {TYPE_LEGACY: "legacy", TYPE_EXTENDED: "extended", TYPE_STATUS: "status",
+              TYPE_UNDEFINED: "undefined"}
+
+# OI -> RC: (x, y, wheel, aux) offsets of ports 1-4, and the switch bytes.
+OI_PORT_OFFSETS = ((4, 12, 19, 23), (2, 10, 18, 22), (8, 16, 21, 25), (6, 14, 20, 24))
+SWITCHES_A_OFFSET = 3  # bits 0-3 port 1, bits 4-7 port 3 (trigger, top, aux1, aux2)
+SWITCHES_B_OFFSET = 5  # bits 0-3 port 2, bits 4-7 port 4
+
+# RC -> OI, bytes shared by the three frames.
+LED2_OFFSET = 3
+USER_BYTE2_OFFSET = 5
+LED1_OFFSET = 19
+AUX_OFFSET = 25
+
+LEGACY_PWM_OFFSETS = (2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 21, 22, 23, 24)  # PWM 1-14
+
+EXT_PWM15_OFFSET = 2
+EXT_PWM16_OFFSET = 4
+EXT_USER_BYTE_OFFSETS = (16, 5, 8, 10, 12, 14)  # user bytes 1-6
+EXT_CONFIG1_OFFSET = 22
+EXT_USER_CMD_OFFSET = 23
+EXT_CONFIG2_OFFSET = 24
+
+STATUS_RC_VERSION_OFFSET = 6
+STATUS_MAIN_BATTERY_OFFSET = 16
+STATUS_BACKUP_BATTERY_OFFSET = 18
+STATUS_MASTER_ERROR_OFFSET = 22
+STATUS_USER_ERROR_OFFSET = 23
+STATUS_USER_WARNING_OFFSET = 24
+
+
+class SourceMode(str, Enum):
+    """What the port carries: the OI/RC jumper's two layouts, or ``auto`` to detect it."""
+
+    AUTO = "auto"
+    RC = "rc"
+    OI = "oi"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+def frame_type(packet: bytes | bytearray, start: int = 0) -> int:
+    """The two frame-type bits of the packet at ``start`` as one of the ``TYPE_*`` codes."""
+    return (packet[start + CTRL_C_OFFSET] >> 6 & 2) | (packet[start + CTRL_A_OFFSET] >> 4 & 1)
+
+
+def team_of(packet: bytes | bytearray, start: int = 0) -> int:
+    return (packet[start + CTRL_A_OFFSET] & 0x0F) << 8 | packet[start + CTRL_B_OFFSET]

@@ -1,0 +1,90 @@
+"""``ifi-decode``: a raw capture or a recording to JSON lines, from the laptop install alone.
+
+The output is byte for byte what ``ifi-gateway decode`` writes: both call ``decode_file``
+with ``json_line``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Sequence
+
+from ifi_client.protocol.layout import SourceMode
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
+from ifi_client.protocol.recording import CaptureError, Reset, read_chunks
+from ifi_client.protocol.stream import SOURCES, DecoderStats, StreamDecoder
+from ifi_client.tools.args import EXIT_USAGE, OneLineParser, UsageError, positive_float
+
+
+def decode_file(path: str, on_frame: Callable[[Frame], object],
+                source: SourceMode | str = SourceMode.AUTO,
+                battery_scale: float = DEFAULT_BATTERY_SCALE) -> StreamDecoder:
+    """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
+    frame in stream order; returns the decoder for its counters. A reset record restarts the
+    decoder's sync, as it did live. Raises CaptureError for a file that cannot be read."""
+    decoder = StreamDecoder(source=source, battery_scale=battery_scale)
+    for t, data in read_chunks(path):
+        items = decoder.reset() if isinstance(data, Reset) else decoder.receive_data(data, t)
+        for item in items:
+            if isinstance(item, Frame):
+                on_frame(item)
+    for item in decoder.end_of_stream():
+        if isinstance(item, Frame):
+            on_frame(item)
+    return decoder
+
+
+def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
+    kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
+    return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
+            f"mode {mode or 'undetected'}; discarded {stats.bytes_discarded} bytes; "
+            f"resyncs {stats.resyncs}; rejected candidates {stats.candidates_rejected}; "
+            f"team changes {stats.team_changes}")
+
+
+def write_jsonl(path: str, output: str | None, source: SourceMode | str,
+                battery_scale: float) -> StreamDecoder:
+    """Decode ``path`` to JSON lines in ``output`` (stdout when None)."""
+    try:
+        out = open(output, "wb") if output else sys.stdout.buffer
+    except OSError as e:
+        raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
+    try:
+        return decode_file(path, lambda f: out.write(json_line(f) + b"\n"), source,
+                           battery_scale)
+    except CaptureError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if out is sys.stdout.buffer:
+            out.flush()
+        else:
+            out.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = OneLineParser(prog="ifi-decode", description=__doc__.splitlines()[0])
+    ap.add_argument("file", help="raw capture (cat /dev/ttyUSB0 > file), .ifirec file or folder")
+    ap.add_argument("-o", "--output", metavar="OUT", help="output file (default stdout)")
+    ap.add_argument("--source", choices=SOURCES, default="auto")
+    ap.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
+                    metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    try:
+        args = ap.parse_args(argv)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+    except UsageError as e:
+        print(f"ifi-decode: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        return 130
+    if not args.quiet:
+        print(summary(decoder.stats, decoder.detected), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -98,7 +99,10 @@ class Publisher:
             session = zenoh.open(self._config)
         except zenoh.ZError as e:
             text = _one_line(e)
-            retryable = "Unable to connect" in text or "Timeout" in text
+            # Zenoh has one error type. The config was checked before: a client's open fails
+            # only while its router is unreachable (retry); a peer or router retries its
+            # connects itself, so its open fails only for a listener it cannot bind (fatal).
+            retryable = self.options.effective_mode == "client"
             if first and not retryable:
                 raise PublisherError(f"cannot open the Zenoh session: {text}") from None
             if first or text != self.error:
@@ -183,6 +187,29 @@ class Publisher:
         self._warm = True
         for key, (payload, live) in list(self._latest.items()):
             self.put(key, payload, live)
+
+    def wait_for_subscriber(self, timeout: float) -> bool:
+        """Wait until some subscriber matches ``<prefix>/**`` (Zenoh's matching status on a
+        probe publisher), at most ``timeout`` seconds or until stopped; True if one did."""
+        if self.session is None:
+            return False
+        matched = threading.Event()
+        probe = self.session.declare_publisher(f"{self.prefix}/**")
+        try:
+            listener = probe.declare_matching_listener(
+                lambda status: matched.set() if status.matching else None)
+            if probe.matching_status.matching:
+                matched.set()
+            deadline = time.monotonic() + timeout
+            while not matched.is_set() and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                matched.wait(min(left, 0.1))
+            listener.undeclare()
+        finally:
+            probe.undeclare()
+        return matched.is_set()
 
     def _on_query(self, query: zenoh.Query) -> None:
         for key, (payload, _) in list(self._latest.items()):

@@ -52,12 +52,8 @@ from ifi_client.tools.args import UsageError, int_range, positive_float
 log = logging.getLogger("ifi-gateway")
 
 FLUSH_EVERY_S = 0.5
-REPLAY_SETTLE_S = 0.5
+REPLAY_WAIT_S = 3.0  # longest a replay waits for its first subscriber before it starts
 RATE_WINDOW_S = 5.0
-
-
-class ServeError(Exception):
-    """A start-up problem the user must fix; one line, exit code 2."""
 
 
 def _speed(text: str) -> float:
@@ -106,7 +102,8 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--loop", action="store_true", help="replay forever")
     p.add_argument("--exit-at-end", action="store_true",
                    help="exit when a replay ends (default: keep serving the last values)")
-    p.add_argument("--prefix", type=_prefix, default="ifi", help="key prefix (default ifi)")
+    p.add_argument("--prefix", type=_prefix, default=keys.DEFAULT_PREFIX,
+                   help=f"key prefix (default {keys.DEFAULT_PREFIX})")
     p.add_argument("--name", type=_key_chunk,
                    help="gateway name in keys (default host-device, e.g. robot-pc-ttyUSB0)")
     p.add_argument("--record", metavar="DIR", help="record the raw stream with receive times")
@@ -292,9 +289,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
              source.name, args.prefix, options.effective_mode)
     if args.replay and publisher.session is not None:
-        # A replay starts the moment it opens; give subscribers' declarations a moment to
-        # arrive so the first messages are not published to nobody.
-        stop.wait(REPLAY_SETTLE_S)
+        # A replay starts the moment it opens: wait (bounded) until a subscriber's declaration
+        # has arrived, so the first messages are not published to nobody.
+        if not publisher.wait_for_subscriber(REPLAY_WAIT_S):
+            log.info("replay: no subscriber after %.0f s; starting anyway", REPLAY_WAIT_S)
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # again and again, which shows up as latency spikes on the live path.
     gc.freeze()

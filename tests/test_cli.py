@@ -13,6 +13,8 @@ import pytest
 
 from ifi_client.protocol.simulator import Simulator
 
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
+
 ENV = dict(os.environ)
 
 

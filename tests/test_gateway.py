@@ -35,6 +35,8 @@ from ifi_client.protocol.recording import read_chunks
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
 
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
+
 SIM = Simulator(source="rc", team=1234)
 
 

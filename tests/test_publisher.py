@@ -6,11 +6,14 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
 import zenoh
 from gwutil import ep, free_port, wait_for
 
 from gateway.publisher import Publisher
 from ifi_client.client.session import SessionOptions
+
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
 
 def _listener(port: int, got: list) -> zenoh.Session:

@@ -28,6 +28,8 @@ from ifi_client.protocol.messages import decode_message, json_dict
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
+
 CRATE = ROOT / "clients" / "rust"
 TARGET = Path(os.environ.get("CARGO_TARGET_DIR", CRATE / "target"))
 

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import serial
 import zenoh
 from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
@@ -17,6 +18,8 @@ from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_co
 from ifi_client.protocol.messages import Frame
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
+
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
 
 def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> None:

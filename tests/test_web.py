@@ -20,6 +20,8 @@ from selenium.webdriver.common.by import By
 
 from ifi_client.protocol.messages import LegacyFrame, StatusFrame
 
+pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 

@@ -94,7 +94,7 @@ class Client:
 
     def __init__(self, mode: str | None = None, connect: Sequence[str] = (),
                  listen: Sequence[str] = (), multicast: bool | None = None,
-                 config_file: str | None = None, prefix: str = "ifi") -> None:
+                 config_file: str | None = None, prefix: str = keys.DEFAULT_PREFIX) -> None:
         self.options = SessionOptions(mode=mode, connect=list(connect), listen=list(listen),
                                       multicast=multicast, config_file=config_file)
         self.prefix = keys.check_prefix(prefix)

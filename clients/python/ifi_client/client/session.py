@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from ifi_client.protocol.keys import DEFAULT_PREFIX
+
 MODES = ("peer", "client", "router")
 
 
@@ -64,7 +66,13 @@ class SessionOptions:
 
     @property
     def effective_mode(self) -> str:
-        return self.mode or "peer"
+        """The mode the session will run in: the option, else the config file's, else peer."""
+        if self.mode is not None or not self.config_file:
+            return self.mode or "peer"
+        try:
+            return str(json.loads(self.to_config().get_json("mode")))
+        except (SessionConfigError, ValueError):
+            return "peer"
 
 
 def add_session_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,7 +102,8 @@ def add_tool_arguments(parser: argparse.ArgumentParser) -> None:
     """What every subscribing tool takes: ``--team``, ``--prefix`` and the session options."""
     parser.add_argument("--team", type=_team, default="*",
                         help="team number (default: every team, one robot at a time)")
-    parser.add_argument("--prefix", default="ifi", help="the gateways' key prefix (default ifi)")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX,
+                        help=f"the gateways' key prefix (default {DEFAULT_PREFIX})")
     add_session_arguments(parser)
 
 

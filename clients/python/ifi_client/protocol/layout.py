@@ -24,8 +24,6 @@ TYPE_LEGACY = 0b00
 TYPE_EXTENDED = 0b01
 TYPE_UNDEFINED = 0b10
 TYPE_STATUS = 0b11
-TYPE_NAMES = {TYPE_LEGACY: "legacy", TYPE_EXTENDED: "extended", TYPE_STATUS: "status",
-              TYPE_UNDEFINED: "undefined"}
 
 # OI -> RC: (x, y, wheel, aux) offsets of ports 1-4, and the switch bytes.
 OI_PORT_OFFSETS = ((4, 12, 19, 23), (2, 10, 18, 22), (8, 16, 21, 25), (6, 14, 20, 24))
@@ -69,7 +67,3 @@ class SourceMode(str, Enum):
 def frame_type(packet: bytes | bytearray, start: int = 0) -> int:
     """The two frame-type bits of the packet at ``start`` as one of the ``TYPE_*`` codes."""
     return (packet[start + CTRL_C_OFFSET] >> 6 & 2) | (packet[start + CTRL_A_OFFSET] >> 4 & 1)
-
-
-def team_of(packet: bytes | bytearray, start: int = 0) -> int:
-    return (packet[start + CTRL_A_OFFSET] & 0x0F) << 8 | packet[start + CTRL_B_OFFSET]

@@ -72,14 +72,6 @@ def _bits(value: int, positions: tuple[int, ...] | range) -> list[bool]:
     return [bool(value >> b & 1) for b in positions]
 
 
-def leds_from_bytes(led1: int, led2: int) -> Leds:
-    return LEDS_TABLE[(led2 & 0x07) << 8 | led1]
-
-
-def aux_flags_from_byte(aux: int) -> AuxFlags:
-    return AUX_TABLE[aux]
-
-
 #: Every possible flag group, built once: frames share these immutable values.
 LEDS_TABLE: tuple[Leds, ...] = tuple(
     Leds(*_bits(i & 0xFF, range(8)), *_bits(i >> 8, range(3))) for i in range(8 * 256)

@@ -83,12 +83,6 @@ def read_chunks(path: str | os.PathLike[str]) -> Iterator[tuple[int, Chunk]]:
                 raise CaptureError(f"{f}: {e.strerror or e}") from None
 
 
-def is_recording(path: str | os.PathLike[str]) -> bool:
-    f = capture_files(path)[0]
-    with open(f, "rb") as fh:
-        return fh.read(len(MAGIC)) == MAGIC
-
-
 def _records(fh: BinaryIO) -> Iterator[tuple[int, Chunk]]:
     size = RECORD.size
     while True:

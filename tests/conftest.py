@@ -12,7 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMAS = ROOT / "schemas"
 VECTORS = SCHEMAS / "vectors"
-VECTOR_FILES = ("oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid")
+VECTOR_FILES = ("oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid",
+                "keys")
 
 
 

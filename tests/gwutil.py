@@ -6,11 +6,14 @@ picked free at run time. Every wait is bounded.
 
 from __future__ import annotations
 
+import array
+import fcntl
 import os
 import signal
 import socket
 import subprocess
 import sys
+import termios
 import threading
 import time
 import tty
@@ -44,6 +47,23 @@ def wait_for(cond: Callable[[], Any], timeout: float = 10.0, what: str = "condit
             return value
         time.sleep(0.02)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_matching(session: zenoh.Session, key: str, timeout: float = 10.0) -> None:
+    """Wait until a subscriber on ``key`` is known to ``session`` (Zenoh's matching status on a
+    probe publisher): the declaration has arrived, so what is put now is delivered."""
+    probe = session.declare_publisher(key)
+    try:
+        wait_for(lambda: probe.matching_status.matching, timeout, f"a subscriber on {key}")
+    finally:
+        probe.undeclare()
+
+
+def reached_gateway(c: Client, name: str = "test-gw", timeout: float = 10.0) -> None:
+    """Return once a query from ``c`` has been answered by the gateway: Zenoh sends a session's
+    declarations ahead of its later queries on the same link, so the subscriptions ``c``
+    declared before calling this have reached the gateway (or the router in between)."""
+    wait_for(lambda: c.health(name, timeout=0.5) is not None, timeout, f"an answer from {name}")
 
 
 class Pty:
@@ -81,6 +101,12 @@ class Pty:
             delay = t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+
+    def unread(self) -> int:
+        """Bytes written that the reader of the other end has not read yet."""
+        buf = array.array("i", [0])
+        fcntl.ioctl(self.master, termios.TIOCOUTQ, buf)
+        return buf[0]
 
     def unplug(self) -> None:
         os.close(self.master)
@@ -176,3 +202,13 @@ def serve_args(*extra: str, port: int | None = None, connect: int | None = None)
     if connect is not None:
         args += ["--mode", "client", "--connect", ep(connect)]
     return args
+
+
+def assert_delivered_in_order(got: list[int], sent: list[int], min_fraction: float) -> None:
+    """What congestion control *drop* promises: every sequence number arrives at most once,
+    in order, and nothing arrives that was not sent. Loss is allowed under overload; the
+    test states how much it tolerates (``min_fraction`` of what was sent must arrive)."""
+    assert len(got) == len(set(got)), "a duplicate arrived"
+    assert got == sorted(got, key=sent.index), "out of order"
+    assert set(got) <= set(sent), "something arrived that was not sent"
+    assert len(got) >= min_fraction * len(sent), f"only {len(got)} of {len(sent)} arrived"

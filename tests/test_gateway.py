@@ -21,9 +21,11 @@ from gwutil import (
     Collector,
     GatewayProc,
     Pty,
+    assert_delivered_in_order,
     client,
     ep,
     free_port,
+    reached_gateway,
     router_config,
     serve_args,
     wait_for,
@@ -83,7 +85,7 @@ def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, proc
         c.subscribe("*", callback=frames, history=False)
         c.subscribe("raw", callback=raws, history=False)
         wait_for(lambda: gateway_alive(c), what="the gateway's liveliness token")
-        time.sleep(0.3)
+        reached_gateway(c)
         packets = [SIM.packet(i) for i in range(300)]
         pty.write_paced(packets, rate_hz=200)
         want = expected_frames(b"".join(packets))
@@ -102,6 +104,9 @@ def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, proc
     assert gw.proc.poll() is None
 
 
+LATE_JOINER_BOUND_S = 2.0
+
+
 def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
     port = free_port()
     pty = Pty()
@@ -114,16 +119,15 @@ def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
         wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None
                  and c.latest("status", 1234).seq == last_status.seq, what="latest status")
     with client(port) as late:
-        t0 = time.monotonic()
+        # The stream has stopped, so whatever arrives comes from the gateway's cache; the bound
+        # is schemas/CLIENT.md's "within the time of one query", generous for a loaded machine.
         sub = late.subscribe("status", team=1234)
-        msg = sub.get(timeout=5)
-        waited = time.monotonic() - t0
-        assert isinstance(msg, StatusFrame)
+        msg = sub.get(timeout=LATE_JOINER_BOUND_S)
+        assert isinstance(msg, StatusFrame), f"no history within {LATE_JOINER_BOUND_S} s"
         assert without_time(msg.to_dict()) == without_time(last_status.to_dict())
-        print(f"late joiner waited {waited * 1000:.1f} ms")
         every = late.subscribe("*", team=1234)  # a wildcard gets the latest of every key
-        kinds = {m.FRAME for m in (every.get(timeout=3) for _ in range(3)) if m is not None}
-        assert kinds == {"legacy", "extended", "status"}
+        got = [every.get(timeout=LATE_JOINER_BOUND_S) for _ in range(3)]
+        assert sorted(m.FRAME for m in got if m is not None) == ["extended", "legacy", "status"]
         q = late.latest("status", 1234)
         assert isinstance(q, StatusFrame) and q.seq == last_status.seq
         assert late.gateways() == ["test-gw"]
@@ -150,7 +154,9 @@ while True:
         time.sleep(0.1)
 with c:
     sub = c.subscribe("*", team=1234, history=False)
-    time.sleep(0.3)
+    # A query the gateway answers travels behind the subscription's declaration.
+    while c.health("*", timeout=0.5) is None and time.monotonic() < deadline:
+        pass
     print("ready", flush=True)
     while len(seqs) < count and time.monotonic() < deadline:
         m = sub.get(timeout=0.5)
@@ -180,7 +186,9 @@ def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, rout
         pty.write_paced([SIM.packet(i) for i in range(count)], rate_hz=40)
         for s in subs:
             out, _ = s.communicate(timeout=60)
-            assert json.loads(out.strip().splitlines()[-1]) == list(range(count))
+            # Congestion control is drop: ordered and unique always, complete in practice.
+            assert_delivered_in_order(json.loads(out.strip().splitlines()[-1]),
+                                      list(range(count)), min_fraction=0.99)
     finally:
         for s in subs:
             if s.poll() is None:
@@ -200,11 +208,14 @@ def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None
             wait_for(lambda: gateway_alive(c), what="gateway")
             got = Collector()
             c.subscribe("*", team=1234, callback=got, history=False)
-            time.sleep(0.3)
+            reached_gateway(c)
             n = 3000  # 25 times the real rate, so the stuck link's buffers fill
             pty.write_paced((SIM.packet(i) for i in range(n)), rate_hz=1000)
-            wait_for(lambda: len(got) >= n, timeout=30, what=f"{n} frames")
-            assert [f.seq for f in got.frames()] == list(range(n))
+            wait_for(lambda: got.frames() and got.frames()[-1].seq == n - 1, timeout=30,
+                     what=f"the last of {n} frames")
+            # The stuck link drops; the healthy one may only lose what drop allows, in order.
+            assert_delivered_in_order([f.seq for f in got.frames()], list(range(n)),
+                                      min_fraction=0.99)
             assert wait_for(lambda: (h := c.health("test-gw")) is not None
                             and h.packets["status"] == n // 3, what="health")
     finally:
@@ -221,7 +232,7 @@ def test_unplug_and_replug_resumes(tmp_path, router, procs) -> None:
         got = Collector()
         c.subscribe("*", team=1234, callback=got, history=False)
         wait_for(lambda: gateway_alive(c), what="gateway")
-        time.sleep(0.3)
+        reached_gateway(c)
         pty.write_paced([SIM.packet(i) for i in range(30)], rate_hz=200)
         wait_for(lambda: len(got) >= 30, what="first 30 frames")
         pty.unplug()
@@ -318,7 +329,7 @@ def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs) -> 
         a_subs = [c.subscribe("*", callback=a_frames, history=False),
                   c.subscribe("raw", callback=a_raw, history=False)]
         wait_for(lambda: gateway_alive(c), what="live gateway")
-        time.sleep(0.3)
+        reached_gateway(c)
         for i in range(0, len(stream), 40):  # reads of varying size, as a real line gives
             pty.write(stream[i:i + 40])
             time.sleep(0.01)
@@ -353,7 +364,7 @@ def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, s
     data = SIM.stream(100)
     pty.write(data)
     wait_for(lambda: rec.exists() and any(rec.iterdir()), what="recording file")
-    time.sleep(0.3)
+    wait_for(lambda: pty.unread() == 0, what="the gateway to read every byte")
     gw.signal(sig)
     assert gw.wait(timeout=2.0) == 0  # the promise: clean shutdown within 2 s
     assert b"".join(d for _, d in read_chunks(rec)) == data
@@ -455,7 +466,6 @@ def test_a_replay_that_ends_publishes_what_the_decoder_held(tmp_path, router, pr
     with client(router) as c:
         got = Collector()
         c.subscribe("*", callback=got, history=False)
-        time.sleep(0.3)
         start(procs, tmp_path, serve_args("--replay", str(capture), connect=router))
         wait_for(lambda: len(got) >= 5, what="the five held frames")
         assert [f.raw for f in got.frames()] == [oi.packet(i) for i in range(5)]

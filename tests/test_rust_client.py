@@ -22,11 +22,21 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import ROOT
-from gwutil import Collector, GatewayProc, client, ep, free_port, router_config, wait_for
+from gwutil import (
+    Collector,
+    GatewayProc,
+    client,
+    ep,
+    free_port,
+    router_config,
+    wait_for,
+    wait_matching,
+)
 
-from ifi_client.protocol.messages import decode_message, json_dict
+from ifi_client.protocol.messages import Frame, decode_message, json_dict
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.protocol.stream import StreamDecoder
 
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
@@ -84,7 +94,6 @@ def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path
     try:
         with client(port) as c:
             py = Collector()
-            c.subscribe("*", callback=py, history=False)
             watch = subprocess.Popen(
                 [str(examples / "watch"), "--mode", "client", "--connect", ep(port),
                  "--no-multicast", "--no-history", "--team", "2468"],
@@ -94,12 +103,12 @@ def test_python_gateway_to_rust_client_over_zenoh(examples: Path, tmp_path: Path
             reader = threading.Thread(
                 target=lambda: rust_lines.extend(iter(watch.stdout.readline, "")), daemon=True)
             reader.start()
-            time.sleep(0.5)
+            wait_matching(router, "ifi/2468/status")  # the Rust subscription reached the router
+            c.subscribe("*", callback=py, history=False)
+            wait_matching(router, "ifi/1/status")  # and the Python one (every team)
             gw = GatewayProc(["--replay", str(capture), "--speed", "8", "--no-multicast",
                               "--name", "xlang", "--mode", "client", "--connect", ep(port)],
                              tmp_path / "gw.log")
-            from ifi_client.protocol.stream import StreamDecoder
-
             want = [f for f in StreamDecoder().receive_data(capture.read_bytes())
                     if hasattr(f, "FRAME")]
             assert len(want) > 200
@@ -181,3 +190,42 @@ def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, t
                          "bytes_shared": s.bytes_shared, "resyncs": s.resyncs,
                          "candidates_rejected": s.candidates_rejected,
                          "team_changes": s.team_changes, "locks": s.locks}, f"seed {seed}"
+
+
+def test_history_on_a_wildcard_gives_the_latest_of_every_key_in_both_languages(
+        examples: Path, tmp_path: Path) -> None:
+    """The contract of schemas/CLIENT.md: a late joiner on ``ifi/*/*`` gets the latest message
+    of every key at once, from Python and from Rust alike."""
+    first, second = Simulator(source="rc", team=2468), Simulator(source="rc", team=1357)
+    capture = tmp_path / "two-teams.bin"
+    capture.write_bytes(b"".join(first.packet(i) for i in range(60))
+                        + b"".join(second.packet(i) for i in range(60, 120)))
+    decoder = StreamDecoder()
+    frames = [f for f in decoder.receive_data(capture.read_bytes()) + decoder.end_of_stream()
+              if isinstance(f, Frame)]
+    latest = {(f.team, f.FRAME): f.seq for f in frames}
+    assert len(frames) >= 110 and set(latest) == {(t, k) for t in (2468, 1357)
+                                                   for k in ("legacy", "extended", "status")}
+    port = free_port()
+    gw = GatewayProc(["--replay", str(capture), "--speed", "max", "--no-multicast",
+                      "--name", "hist", "--listen", ep(port)], tmp_path / "gw.log")
+    try:
+        with client(port) as c:
+            wait_for(lambda: (h := c.health("hist", timeout=0.5)) is not None
+                     and h.source_state == "finished" and h.packets["status"] > 0,
+                     timeout=30, what="the replay to finish")
+            py = Collector()
+            c.subscribe("*", callback=py)  # history on
+            wait_for(lambda: len(py) >= len(latest), what="history from Python")
+            got_py = {(f.team, f.FRAME): f.seq for f in py.frames()}
+            p = subprocess.run([str(examples / "watch"), "--mode", "client", "--connect",
+                                ep(port), "--no-multicast", "--count", str(len(latest))],
+                               capture_output=True, text=True, timeout=60)
+            assert p.returncode == 0, p.stderr
+            got_rust = {(m["team"], m["frame"]): m["seq"]
+                        for m in map(json.loads, p.stdout.splitlines())}
+        assert got_py == latest
+        assert got_rust == latest
+        assert len(py) == len(latest)  # one message a key, nothing older
+    finally:
+        gw.stop()

@@ -12,6 +12,7 @@ from conftest import SCHEMAS, VECTOR_FILES, VECTORS, chunk_sizes, feed, load_vec
 from jsonschema import Draft202012Validator
 from referencing import Registry, Resource
 
+from ifi_client.protocol import keys
 from ifi_client.protocol.messages import Frame, MessageError, decode_message, json_dict, unpack
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.stream import Event, StreamDecoder, UndefinedFrameReceived
@@ -148,3 +149,39 @@ def test_msgpack_is_maps_with_string_keys() -> None:
     d = msgpack.unpackb(payload, raw=False)
     assert all(isinstance(k, str) for k in d)
     assert isinstance(d["raw"], bytes) and len(d["raw"]) == 26
+
+
+@pytest.mark.parametrize("case", vector_params("keys"))
+def test_key_vector(case: dict[str, Any]) -> None:
+    build = case.get("build")
+    if build is not None:
+        what = build["what"]
+        if what == "frame":
+            built = keys.frame_key(case["prefix"], build["kind"], build["team"])
+        elif what == "health":
+            built = keys.health_key(case["prefix"], build["name"])
+        else:
+            built = keys.token_key(case["prefix"], build["name"])
+        assert built == case["key"]
+    parsed = keys.parse_key(case["prefix"], case["key"])
+    want = case["parsed"]
+    if want is None:
+        assert parsed is None
+    elif "kind" in want:
+        assert parsed == keys.FrameKey(want["team"], want["kind"])
+    else:
+        assert parsed == keys.GatewayKey(want["gateway"], want["health"])
+
+
+@pytest.mark.parametrize(("prefix", "kind", "team"), [
+    ("ifi", "bogus", 1), ("ifi", "status", 4096), ("ifi", "status", -1), ("ifi", "status", True),
+])
+def test_frame_key_refuses_what_no_gateway_publishes(prefix: str, kind: str, team: Any) -> None:
+    with pytest.raises(keys.KeyExprError):
+        keys.frame_key(prefix, kind, team)
+
+
+@pytest.mark.parametrize("prefix", ["", "a/*", "a b", "@x", "gateway", "a/$b"])
+def test_bad_prefixes_are_refused(prefix: str) -> None:
+    with pytest.raises(keys.KeyExprError):
+        keys.check_prefix(prefix)

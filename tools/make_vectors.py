@@ -14,6 +14,7 @@ from typing import Any
 
 import msgpack
 
+from ifi_client.protocol import keys
 from ifi_client.protocol.messages import Frame, Health, RawPacket, json_dict
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
@@ -314,11 +315,64 @@ def invalid() -> None:
           cases)
 
 
+def key_cases() -> None:
+    """Keys both clients build and parse (``ifi_client.protocol.keys`` and ``keys.rs``)."""
+    cases: list[dict[str, Any]] = []
+
+    def case(name: str, prefix: str, key: str, build: dict[str, Any] | None = None) -> None:
+        built = None
+        if build is not None:
+            what = build["what"]
+            if what == "frame":
+                built = keys.frame_key(prefix, build["kind"], build["team"])
+            elif what == "health":
+                built = keys.health_key(prefix, build["name"])
+            else:
+                built = keys.token_key(prefix, build["name"])
+            assert built == key, (name, built, key)
+        p = keys.parse_key(prefix, key)
+        parsed = (None if p is None else {"kind": p.kind, "team": p.team}
+                  if isinstance(p, keys.FrameKey) else {"gateway": p.name, "health": p.health})
+        c: dict[str, Any] = {"name": name, "prefix": prefix, "key": key, "parsed": parsed}
+        if build is not None:
+            c["build"] = build
+        cases.append(c)
+
+    for kind in keys.KINDS:
+        case(f"frame-{kind}", "ifi", f"ifi/1234/{kind}",
+             {"what": "frame", "kind": kind, "team": 1234})
+    case("team-zero", "ifi", "ifi/0/status", {"what": "frame", "kind": "status", "team": 0})
+    case("team-4095", "ifi", "ifi/4095/raw", {"what": "frame", "kind": "raw", "team": 4095})
+    case("any-team-any-kind", "ifi", "ifi/*/*", {"what": "frame", "kind": "*", "team": "*"})
+    case("two-chunk-prefix", "pit/a", "pit/a/254/legacy",
+         {"what": "frame", "kind": "legacy", "team": 254})
+    case("health", "ifi", "ifi/gateway/robot-pc-ttyUSB0/health",
+         {"what": "health", "name": "robot-pc-ttyUSB0"})
+    case("token", "ifi", "ifi/gateway/robot-pc-ttyUSB0",
+         {"what": "token", "name": "robot-pc-ttyUSB0"})
+    case("any-gateway-health", "ifi", "ifi/gateway/*/health", {"what": "health", "name": "*"})
+    case("team-above-4095", "ifi", "ifi/4096/status")
+    case("team-leading-zero", "ifi", "ifi/01234/status")
+    case("team-not-decimal", "ifi", "ifi/0x4d2/status")
+    case("team-negative", "ifi", "ifi/-1/status")
+    case("unknown-kind", "ifi", "ifi/1234/bogus")
+    case("other-prefix", "ifi", "other/1234/status")
+    case("prefix-is-only-a-prefix-of-a-chunk", "ifi", "ifi2/1234/status")
+    case("too-deep", "ifi", "ifi/1234/status/x")
+    case("too-short", "ifi", "ifi/1234")
+    case("gateway-wildcard-name", "ifi", "ifi/gateway/*")
+    case("gateway-health-extra-chunk", "ifi", "ifi/gateway/gw/health/x")
+    case("gateway-other-leaf", "ifi", "ifi/gateway/gw/status")
+    write("keys", "key expressions: what each builds to, and what each concrete key names "
+          "(null: not one of the prefix's keys)", cases)
+
+
 def main() -> None:
     frames()
     raw_and_health()
     streams()
     invalid()
+    key_cases()
     print(f"wrote {len(list(OUT.glob('*.json')))} vector files to {OUT}")
 
 

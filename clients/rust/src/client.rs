@@ -3,18 +3,21 @@
 //! Subscriptions with `history` use zenoh-ext's AdvancedSubscriber: the gateway's cache hands
 //! over the latest message of every matching key the moment you join, and gateways that start
 //! later are found by themselves. Messages are decoded on Zenoh's thread and handed over
-//! through a bounded channel; a subscriber that falls behind loses the newest messages (and
-//! counts them) rather than slowing Zenoh down.
+//! through a bounded queue; a subscriber that falls behind loses the oldest messages (and
+//! counts them) rather than slowing Zenoh down, as the Python client does
+//! (`schemas/CLIENT.md`).
 
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::sync::mpsc;
+use tokio::sync::Notify;
 use zenoh::sample::Sample;
 use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig};
 
+use crate::keys::{self, ParsedKey};
 use crate::messages::{FrameKind, Health, Kind, Message};
 use crate::Error;
 
@@ -127,7 +130,7 @@ enum Handle {
 
 /// A live subscription; `recv().await` yields typed messages in arrival order.
 pub struct Subscription {
-    rx: mpsc::Receiver<Message>,
+    queue: Arc<Queue>,
     stats: Arc<SubStats>,
     _handle: Handle,
 }
@@ -138,15 +141,68 @@ struct SubStats {
     errors: AtomicU64,
 }
 
+/// The newest `QUEUE` messages; the oldest goes when a new one finds it full.
+#[derive(Default)]
+struct Queue {
+    items: Mutex<(VecDeque<Message>, bool)>, // (messages, closed)
+    ready: Notify,
+}
+
+impl Queue {
+    /// Returns true when the oldest message had to go to make room.
+    fn push(&self, msg: Message) -> bool {
+        let mut guard = self.items.lock().unwrap_or_else(|e| e.into_inner());
+        let full = guard.0.len() >= QUEUE;
+        if full {
+            guard.0.pop_front();
+        }
+        guard.0.push_back(msg);
+        drop(guard);
+        self.ready.notify_one();
+        full
+    }
+
+    fn close(&self) {
+        self.items.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
+        self.ready.notify_one();
+    }
+
+    async fn pop(&self) -> Option<Message> {
+        loop {
+            let notified = self.ready.notified();
+            {
+                let mut guard = self.items.lock().unwrap_or_else(|e| e.into_inner());
+                if let Some(msg) = guard.0.pop_front() {
+                    return Some(msg);
+                }
+                if guard.1 {
+                    return None;
+                }
+            }
+            notified.await;
+        }
+    }
+}
+
+/// Closes the queue when Zenoh drops the subscriber's callback (undeclared, or the session
+/// closed), so `recv` returns None instead of waiting for ever.
+struct CloseOnDrop(Arc<Queue>);
+
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        self.0.close();
+    }
+}
+
 impl Subscription {
     /// The next message; None once the session is closed.
     pub async fn recv(&mut self) -> Option<Message> {
-        self.rx.recv().await
+        self.queue.pop().await
     }
 
     /// The next message within `timeout`, if any.
     pub async fn recv_timeout(&mut self, timeout: Duration) -> Option<Message> {
-        tokio::time::timeout(timeout, self.rx.recv())
+        tokio::time::timeout(timeout, self.queue.pop())
             .await
             .ok()
             .flatten()
@@ -160,7 +216,7 @@ impl Subscription {
         })
     }
 
-    /// Messages lost because the receiver fell more than 1024 behind.
+    /// Oldest messages dropped because the receiver fell more than 1024 behind.
     pub fn dropped(&self) -> u64 {
         self.stats.dropped.load(Ordering::Relaxed)
     }
@@ -184,17 +240,12 @@ fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
     }
 }
 
-/// The kind a key carries: the last chunk of `<prefix>/<team>/<kind>`.
-fn kind_of(key: &str) -> Option<Kind> {
-    Kind::parse(key.rsplit('/').next()?)
-}
-
 impl Client {
     /// Open a session. A client whose router is down fails at once; retry if you need to.
     pub async fn open(opts: ClientOptions) -> Result<Client, Error> {
         let config = opts.to_config()?;
         let session = zenoh::open(config).await.map_err(zerr("open"))?;
-        let prefix = opts.prefix.unwrap_or_else(|| "ifi".into());
+        let prefix = opts.prefix.unwrap_or_else(|| keys::DEFAULT_PREFIX.into());
         Ok(Client {
             session,
             prefix: prefix.trim_matches('/').to_string(),
@@ -207,8 +258,7 @@ impl Client {
 
     /// The key expression of a topic for one team or all.
     pub fn key(&self, topic: Topic, team: Option<u16>) -> String {
-        let team = team.map_or_else(|| "*".to_string(), |t| t.to_string());
-        format!("{}/{}/{}", self.prefix, team, topic.chunk())
+        keys::frame_key(&self.prefix, topic.chunk(), team)
     }
 
     /// Typed messages of a topic, through the returned Subscription.
@@ -218,16 +268,17 @@ impl Client {
         team: Option<u16>,
         history: bool,
     ) -> Result<Subscription, Error> {
-        let (tx, rx) = mpsc::channel(QUEUE);
+        let queue = Arc::new(Queue::default());
         let stats = Arc::new(SubStats::default());
         let s = stats.clone();
+        let closer = CloseOnDrop(queue.clone());
         let handle = self
             .declare(
                 topic,
                 team,
                 history,
                 move |msg| {
-                    if tx.try_send(msg).is_err() {
+                    if closer.0.push(msg) {
                         s.dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 },
@@ -235,7 +286,7 @@ impl Client {
             )
             .await?;
         Ok(Subscription {
-            rx,
+            queue,
             stats,
             _handle: handle,
         })
@@ -270,8 +321,12 @@ impl Client {
         F: Fn(Message) + Send + Sync + 'static,
     {
         let key = self.key(topic, team);
+        let prefix = self.prefix.clone();
         let on_sample = move |sample: Sample| {
-            let Some(kind) = kind_of(sample.key_expr().as_str()) else {
+            let Some(ParsedKey::Frame { kind, .. }) =
+                keys::parse_key(&prefix, sample.key_expr().as_str())
+            else {
+                stats.errors.fetch_add(1, Ordering::Relaxed);
                 return;
             };
             if topic == Topic::AnyFrame && !matches!(kind, Kind::Frame(_)) {
@@ -286,12 +341,9 @@ impl Client {
         };
         let builder = self.session.declare_subscriber(key);
         if history {
+            // No max_samples: it caps a wildcard's whole reply and loses keys.
             let sub = builder
-                .history(
-                    HistoryConfig::default()
-                        .detect_late_publishers()
-                        .max_samples(1),
-                )
+                .history(HistoryConfig::default().detect_late_publishers())
                 .callback(on_sample)
                 .await
                 .map_err(zerr("subscribe"))?;
@@ -307,13 +359,13 @@ impl Client {
 
     /// The current value of a frame kind for a team, by query.
     pub async fn latest(&self, kind: FrameKind, team: u16) -> Result<Option<Message>, Error> {
-        let key = format!("{}/{}/{}", self.prefix, team, kind.as_str());
+        let key = keys::frame_key(&self.prefix, kind.as_str(), Some(team));
         self.query_one(&key, Kind::Frame(kind)).await
     }
 
     /// The latest health message of a gateway (`"*"` for any).
     pub async fn health(&self, name: &str) -> Result<Option<Health>, Error> {
-        let key = format!("{}/gateway/{}/health", self.prefix, name);
+        let key = keys::health_key(&self.prefix, name);
         Ok(match self.query_one(&key, Kind::Health).await? {
             Some(Message::Health(h)) => Some(*h),
             _ => None,
@@ -337,19 +389,22 @@ impl Client {
 
     /// Names of the gateways alive now (from their liveliness tokens).
     pub async fn gateways(&self) -> Result<Vec<String>, Error> {
-        let base = format!("{}/gateway/", self.prefix);
         let replies = self
             .session
             .liveliness()
-            .get(format!("{base}*"))
+            .get(keys::token_key(&self.prefix, "*"))
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(zerr("liveliness get"))?;
         let mut names = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
-                if let Some(name) = sample.key_expr().as_str().strip_prefix(&base) {
-                    names.push(name.to_string());
+                if let Some(ParsedKey::Gateway {
+                    name,
+                    health: false,
+                }) = keys::parse_key(&self.prefix, sample.key_expr().as_str())
+                {
+                    names.push(name);
                 }
             }
         }
@@ -366,4 +421,44 @@ impl Client {
 /// Keeps a callback subscription alive; drop it to stop.
 pub struct CallbackSubscription {
     _handle: Handle,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::RawPacket;
+
+    fn raw(seq: u64) -> Message {
+        Message::Raw(RawPacket {
+            seq,
+            rx_time_ns: 0,
+            frame: "legacy".into(),
+            team: 1,
+            raw: vec![0; 26],
+        })
+    }
+
+    #[tokio::test]
+    async fn a_full_queue_drops_the_oldest_and_closing_ends_it() {
+        let q = Queue::default();
+        let mut dropped = 0;
+        for seq in 0..(QUEUE as u64 + 5) {
+            dropped += u64::from(q.push(raw(seq)));
+        }
+        assert_eq!(dropped, 5);
+        let Some(Message::Raw(first)) = q.pop().await else {
+            panic!("a message")
+        };
+        assert_eq!(first.seq, 5, "the five oldest went");
+        q.close();
+        let mut left = 0;
+        while q.pop().await.is_some() {
+            left += 1;
+        }
+        assert_eq!(
+            left,
+            QUEUE - 1,
+            "what was queued is still delivered after close"
+        );
+    }
 }

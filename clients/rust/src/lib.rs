@@ -5,6 +5,7 @@
 //! - [`decode`]: 26 raw bytes to the same typed frame the Python decoder makes (sans-IO).
 //! - [`stream`]: the streaming decoder for byte streams in any pieces, the Python gateway's
 //!   twin (sync, resync, mode detection, counters).
+//! - [`keys`]: key expressions, built and parsed in one place.
 //! - [`client`]: subscribe, query and list gateways over Zenoh.
 //!
 //! ```no_run
@@ -20,11 +21,13 @@
 
 pub mod client;
 pub mod decode;
+pub mod keys;
 pub mod messages;
 pub mod stream;
 
 pub use client::{Client, ClientOptions, Subscription, Topic};
 pub use decode::{decode_packet, DecodeOptions, PacketError, Source};
+pub use keys::ParsedKey;
 pub use messages::{
     AuxFlags, ExtendedFrame, Frame, FrameKind, Health, JoystickPort, Kind, Leds, LegacyFrame,
     Message, OiFrame, PacketCounts, RawPacket, StatusFrame,

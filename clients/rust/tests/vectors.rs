@@ -35,7 +35,7 @@ fn vector_folder_exists_with_every_file() {
     let dir = vectors_dir();
     assert!(dir.is_dir(), "missing vector folder {}", dir.display());
     for name in [
-        "oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid",
+        "oi", "legacy", "extended", "status", "raw", "health", "stream", "invalid", "keys",
     ] {
         assert!(
             dir.join(format!("{name}.json")).is_file(),
@@ -256,4 +256,41 @@ fn packet_errors_carry_the_value() {
     ));
     let f = decode_packet(&p, Source::Oi, DecodeOptions::default()).unwrap();
     assert!(matches!(f, Frame::Oi(_)));
+}
+
+#[test]
+fn key_vectors() {
+    use ifi_client::keys::{frame_key, health_key, parse_key, token_key, ParsedKey};
+    for case in cases("keys") {
+        let name = case["name"].as_str().unwrap();
+        let prefix = case["prefix"].as_str().unwrap();
+        let key = case["key"].as_str().unwrap();
+        if let Some(build) = case.get("build") {
+            let built = match build["what"].as_str().unwrap() {
+                "frame" => {
+                    let team = build["team"].as_u64().map(|t| t as u16);
+                    frame_key(prefix, build["kind"].as_str().unwrap(), team)
+                }
+                "health" => health_key(prefix, build["name"].as_str().unwrap()),
+                _ => token_key(prefix, build["name"].as_str().unwrap()),
+            };
+            assert_eq!(built, key, "{name}: built key");
+        }
+        let parsed = parse_key(prefix, key);
+        let want = &case["parsed"];
+        let expected = if want.is_null() {
+            None
+        } else if let Some(kind) = want.get("kind") {
+            Some(ParsedKey::Frame {
+                team: want["team"].as_u64().unwrap() as u16,
+                kind: Kind::parse(kind.as_str().unwrap()).unwrap(),
+            })
+        } else {
+            Some(ParsedKey::Gateway {
+                name: want["gateway"].as_str().unwrap().to_string(),
+                health: want["health"].as_bool().unwrap(),
+            })
+        };
+        assert_eq!(parsed, expected, "{name}: parsed");
+    }
 }

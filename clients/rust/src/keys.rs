@@ -1,0 +1,82 @@
+//! Key expressions, built and parsed in one place: the twin of Python's
+//! `ifi_client.protocol.keys`, held to the same cases in `schemas/vectors/keys.json`.
+//!
+//! ```text
+//! <prefix>/<team>/<kind>           kind: oi, legacy, extended, status, raw
+//! <prefix>/gateway/<name>/health   once a second per gateway
+//! <prefix>/gateway/<name>          the gateway's liveliness token
+//! ```
+
+use crate::messages::Kind;
+
+pub const DEFAULT_PREFIX: &str = "ifi";
+const GATEWAY: &str = "gateway";
+const HEALTH: &str = "health";
+
+/// What a concrete key names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ParsedKey {
+    /// `<prefix>/<team>/<kind>` (a frame kind or raw).
+    Frame { team: u16, kind: Kind },
+    /// `<prefix>/gateway/<name>` (`health` false) or `<prefix>/gateway/<name>/health`.
+    Gateway { name: String, health: bool },
+}
+
+/// `<prefix>/<team>/<chunk>`; `team` None is every team (`*`), `chunk` is a kind's name or `*`.
+pub fn frame_key(prefix: &str, chunk: &str, team: Option<u16>) -> String {
+    match team {
+        Some(t) => format!("{prefix}/{t}/{chunk}"),
+        None => format!("{prefix}/*/{chunk}"),
+    }
+}
+
+/// `<prefix>/gateway/<name>/health` (`*` for every gateway).
+pub fn health_key(prefix: &str, name: &str) -> String {
+    format!("{prefix}/{GATEWAY}/{name}/{HEALTH}")
+}
+
+/// `<prefix>/gateway/<name>`, the liveliness token (`*` for every gateway).
+pub fn token_key(prefix: &str, name: &str) -> String {
+    format!("{prefix}/{GATEWAY}/{name}")
+}
+
+/// What a concrete key names, or None when it is not one of this prefix's keys. Strict: a
+/// team is decimal 0-4095 without leading zeros, as the gateway writes it.
+pub fn parse_key(prefix: &str, key: &str) -> Option<ParsedKey> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix('/')?;
+    let parts: Vec<&str> = rest.split('/').collect();
+    match parts.as_slice() {
+        [GATEWAY, name] => is_name(name).then(|| ParsedKey::Gateway {
+            name: (*name).to_string(),
+            health: false,
+        }),
+        [GATEWAY, name, HEALTH] => is_name(name).then(|| ParsedKey::Gateway {
+            name: (*name).to_string(),
+            health: true,
+        }),
+        [team, kind] => {
+            let kind = Kind::parse(kind).filter(|k| !matches!(k, Kind::Health))?;
+            Some(ParsedKey::Frame {
+                team: parse_team(team)?,
+                kind,
+            })
+        }
+        _ => None,
+    }
+}
+
+fn is_name(text: &str) -> bool {
+    !text.is_empty()
+        && !text.starts_with('@')
+        && !text
+            .chars()
+            .any(|c| matches!(c, '*' | '$' | '?' | '#' | '/' | ' '))
+}
+
+fn parse_team(text: &str) -> Option<u16> {
+    let digits = !text.is_empty() && text.bytes().all(|b| b.is_ascii_digit());
+    if !digits || (text.len() > 1 && text.starts_with('0')) || text.len() > 4 {
+        return None;
+    }
+    text.parse::<u16>().ok().filter(|t| *t <= 4095)
+}

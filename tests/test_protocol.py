@@ -1,4 +1,4 @@
-"""decode_packet against packets built by hand from PROTOCOL.md's tables (not from the code)."""
+"""decode_packet against packets built by hand from docs/PROTOCOL.md's tables (not from the code)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from ifi_client.protocol.packet import breakers_from_panel, decode_packet
 
 
 def by_byte(values: dict[int, int]) -> bytes:
-    """A packet from PROTOCOL.md's 1-based byte numbers."""
+    """A packet from docs/PROTOCOL.md's 1-based byte numbers."""
     p = bytearray(26)
     p[0] = p[1] = 0xFF
     for byte, v in values.items():

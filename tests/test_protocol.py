@@ -1,4 +1,4 @@
-"""decode_packet against packets built by hand from docs/PROTOCOL.md's tables (not from the code)."""
+"""decode_packet against packets built by hand from the tables of docs/PROTOCOL.md."""
 
 from __future__ import annotations
 

@@ -4,6 +4,7 @@ and has no gateway to import."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import venv
@@ -19,12 +20,15 @@ pytestmark = pytest.mark.e2e  # builds a virtual environment with pip
 
 @pytest.fixture(scope="module")
 def laptop(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    env_dir = tmp_path_factory.mktemp("laptop") / "venv"
+    base = tmp_path_factory.mktemp("laptop")
+    env_dir = base / "venv"
     venv.create(env_dir, with_pip=True)
     py = env_dir / "bin" / "python"
+    # A copy, so the build leaves nothing behind in the checkout.
+    src = shutil.copytree(ROOT / "clients" / "python", base / "src",
+                          ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     p = subprocess.run([str(py), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                        str(ROOT / "clients" / "python")], capture_output=True, text=True,
-                       timeout=600)
+                        str(src)], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     return env_dir / "bin"
 

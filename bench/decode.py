@@ -13,8 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from gateway.export import frame_json
-from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.messages import Frame, json_line
 from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import StreamDecoder
 
@@ -38,7 +37,7 @@ def to_jsonl(data: bytes) -> int:
     d = StreamDecoder()
     out = []
     for i in range(0, len(data), CHUNK):
-        out += [frame_json(x) for x in d.receive_data(data[i:i + CHUNK]) if isinstance(x, Frame)]
+        out += [json_line(x) for x in d.receive_data(data[i:i + CHUNK]) if isinstance(x, Frame)]
     return len(b"\n".join(out).splitlines())
 
 

@@ -5,7 +5,10 @@ Nothing here looks at sync or at more than one packet; that is the job of ``stre
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import fields
 from operator import itemgetter
+from typing import Any
 
 from ifi_client.protocol.layout import (
     AUX_OFFSET,
@@ -74,6 +77,26 @@ _legacy_pwm = itemgetter(*LEGACY_PWM_OFFSETS)
 _ext_user = itemgetter(*EXT_USER_BYTE_OFFSETS)
 
 
+def _builder(cls: type[Frame]) -> Callable[..., Frame]:
+    """A positional constructor for a frozen frame class, twice as fast as its ``__init__``:
+    it sets each slot through its descriptor instead of ``object.__setattr__`` by name. The
+    live path builds tens of thousands of frames a second; the result is the same object."""
+    names = [f.name for f in fields(cls)]
+    env: dict[str, Any] = {"new": object.__new__, "cls": cls}
+    body = ["    o = new(cls)"]
+    for i, name in enumerate(names):
+        env[f"s{i}"] = getattr(cls, name).__set__
+        body.append(f"    s{i}(o, {name})")
+    src = f"def build({', '.join(names)}):\n" + "\n".join(body) + "\n    return o\n"
+    exec(src, env)
+    return env["build"]
+
+
+_oi = _builder(OiFrame)
+_legacy = _builder(LegacyFrame)
+_extended = _builder(ExtendedFrame)
+_status = _builder(StatusFrame)
+
 _new_tuple = tuple.__new__  # builds a JoystickPort without the Python-level __new__
 _p1 = itemgetter(*OI_PORT_OFFSETS[0])
 _p2 = itemgetter(*OI_PORT_OFFSETS[1])
@@ -101,7 +124,7 @@ def decode_packet(
                  _new_tuple(JoystickPort, _p2(raw) + _NIBBLE[sb & 15]),
                  _new_tuple(JoystickPort, _p3(raw) + _NIBBLE[sa >> 4]),
                  _new_tuple(JoystickPort, _p4(raw) + _NIBBLE[sb >> 4]))
-        return OiFrame(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
+        return _oi(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
                        raw, ports, sa, sb)
     kind = (ctrl_c >> 6 & 2) | (ctrl_a >> 4 & 1)
     led1 = raw[LED1_OFFSET]
@@ -110,13 +133,13 @@ def decode_packet(
     leds = LEDS_TABLE[(led2 & 7) << 8 | led1]
     flags = AUX_TABLE[aux]
     if kind == TYPE_LEGACY:
-        return LegacyFrame(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
+        return _legacy(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
                            raw, led1, led2, leds, aux, flags, _legacy_pwm(raw),
                            raw[USER_BYTE2_OFFSET])
     if kind == TYPE_EXTENDED:
         ub = _ext_user(raw)
         d1 = ub[2]
-        return ExtendedFrame(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa,
+        return _extended(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa,
                              csb, raw, led1, led2, leds, aux, flags, raw[EXT_PWM15_OFFSET],
                              raw[EXT_PWM16_OFFSET], ub, raw[EXT_CONFIG1_OFFSET],
                              raw[EXT_CONFIG2_OFFSET], raw[EXT_USER_CMD_OFFSET],
@@ -124,7 +147,7 @@ def decode_packet(
     if kind == TYPE_STATUS:
         main = raw[STATUS_MAIN_BATTERY_OFFSET]
         backup = raw[STATUS_BACKUP_BATTERY_OFFSET]
-        return StatusFrame(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
+        return _status(seq, rx_time_ns, team, channel, pn, ctrl_a, ctrl_b, ctrl_c, csa, csb,
                            raw, led1, led2, leds, aux, flags, raw[USER_BYTE2_OFFSET],
                            raw[STATUS_RC_VERSION_OFFSET], main, main * battery_scale, backup,
                            backup * battery_scale, raw[STATUS_MASTER_ERROR_OFFSET],

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from enum import Enum
 from typing import Any
 
 import zenoh
@@ -55,6 +56,16 @@ def _tune_for_telemetry(config: zenoh.Config) -> None:
         config.insert_json5(_QUEUE_KEY, str(QUEUE_BATCHES))
 
 
+class SessionState(str, Enum):
+    """Health's ``extra.zenoh_state``."""
+
+    CONNECTING = "connecting"  # a client whose router is not reachable yet
+    OPEN = "open"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class PublisherError(Exception):
     """The session cannot be opened as configured; one line for the user."""
 
@@ -81,7 +92,7 @@ class Publisher:
         self._opener: threading.Thread | None = None
         self._warm = False
         self.published = 0
-        self.state = "connecting"
+        self.state = SessionState.CONNECTING
         self.error = ""
 
     # -- session ------------------------------------------------------------------------------
@@ -112,7 +123,7 @@ class Publisher:
         self.session = session
         self._token = session.liveliness().declare_token(keys.token_key(self.prefix, self.name))
         self._queryable = session.declare_queryable(f"{self.prefix}/**", self._on_query)
-        self.state = "open"
+        self.state = SessionState.OPEN
         self.error = ""
         if not first:
             log.info("zenoh: session open")

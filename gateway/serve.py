@@ -36,7 +36,13 @@ from ifi_client.client.session import (
 )
 from ifi_client.protocol import keys
 from ifi_client.protocol.layout import SourceMode
-from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
+from ifi_client.protocol.messages import (
+    DEFAULT_BATTERY_SCALE,
+    Event,
+    Frame,
+    Health,
+    RawPacket,
+)
 from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
@@ -169,21 +175,22 @@ class Gateway:
             return
         self._handle(items)
 
-    def _handle(self, items: list) -> None:
+    def _handle(self, items: list[Event]) -> None:
         for item in items:
-            if isinstance(item, Frame):
-                self.publish_frame(item)
-            elif isinstance(item, UndefinedFrameReceived):
-                self.publisher.put(keys.frame_key(self.prefix, keys.RAW, item.team), RawPacket(
-                    item.seq, item.rx_time_ns, "undefined", item.team, item.raw).to_msgpack())
-            elif isinstance(item, SyncAcquired):
-                if item.team not in self.teams_seen:
-                    log.info("in sync: team %d", item.team)
-                self.teams_seen.add(item.team)
-            elif isinstance(item, TeamChanged):
-                log.info("team changed from %d to %d", item.old, item.new)
-            elif isinstance(item, SourceDetected):
-                log.info("stream mode: %s", item.source)
+            match item:
+                case Frame():
+                    self.publish_frame(item)
+                case UndefinedFrameReceived(seq=seq, team=team, raw=raw, rx_time_ns=t):
+                    self.publisher.put(keys.frame_key(self.prefix, keys.RAW, team),
+                                       RawPacket(seq, t, "undefined", team, raw).to_msgpack())
+                case SyncAcquired(team=team):
+                    if team not in self.teams_seen:
+                        log.info("in sync: team %d", team)
+                    self.teams_seen.add(team)
+                case TeamChanged(old=old, new=new):
+                    log.info("team changed from %d to %d", old, new)
+                case SourceDetected(source=source):
+                    log.info("stream mode: %s", source)
 
     def publish_frame(self, frame: Frame) -> None:
         base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
@@ -228,7 +235,7 @@ class Gateway:
             candidates_rejected=stats.candidates_rejected, team_changes=stats.team_changes,
             undefined_frames=counts["undefined"], reconnects=self.source.reconnects,
             published=self.publisher.published, recording=recording,
-            extra={"zenoh_state": self.publisher.state, "zenoh_error": self.publisher.error},
+            extra={"zenoh_state": str(self.publisher.state), "zenoh_error": self.publisher.error},
         )
 
     def run_health(self) -> None:

@@ -235,7 +235,9 @@ class Gateway:
             candidates_rejected=stats.candidates_rejected, team_changes=stats.team_changes,
             undefined_frames=counts["undefined"], reconnects=self.source.reconnects,
             published=self.publisher.published, recording=recording,
-            extra={"zenoh_state": str(self.publisher.state), "zenoh_error": self.publisher.error},
+            extra={"zenoh_state": str(self.publisher.state), "zenoh_error": self.publisher.error,
+                   "serial_low_latency": self.source.low_latency.flag,
+                   "latency_timer_ms": self.source.low_latency.timer_ms},
         )
 
     def run_health(self) -> None:
@@ -284,8 +286,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
             source.close()
             publisher.close()
             raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+        source.idle_timeout = FLUSH_EVERY_S  # the reader flushes the recording when idle too
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
-                      battery_scale=args.battery_scale)
+                            battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -309,6 +312,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     health.start()
     while not stop.wait(5.0):  # a signal interrupts the wait at once
         pass
+    source.wake()  # a serial read may be blocked with no timeout
     reader.join(timeout=1.0)
     health.join(timeout=0.5)
     if recorder is not None:

@@ -21,6 +21,8 @@ from enum import Enum
 
 import serial
 
+from gateway import lowlatency
+from gateway.lowlatency import LowLatency
 from ifi_client.protocol.layout import PACKET_SIZE
 from ifi_client.protocol.recording import (
     RESET,
@@ -60,6 +62,13 @@ class Source:
     state = SourceState.OPEN
     error = ""
     reconnects = 0
+    low_latency = LowLatency(None, None)  # what a serial driver granted; see lowlatency.py
+    # How long a read may block with nothing arriving (None: until data or wake()); the
+    # gateway sets it when it has periodic work, such as flushing a recording.
+    idle_timeout: float | None = READ_TIMEOUT_S
+
+    def wake(self) -> None:
+        """Make a read that is blocked return now (called when the gateway stops)."""
 
     def read(self) -> tuple[int, Chunk]:
         raise NotImplementedError
@@ -84,6 +93,9 @@ class SerialSource(Source):
         self._backoff = BACKOFF_START_S
         self._reset_pending = False
         self.state = SourceState.WAITING
+        self.idle_timeout = None
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
         self._open(first=True)
 
     def _open(self, first: bool = False) -> bool:
@@ -95,8 +107,13 @@ class SerialSource(Source):
         except (serial.SerialException, OSError, ValueError) as e:
             return self._open_failed(e, first)
         self._port = port
+        self.low_latency = lowlatency.request(port, self.url)
         if self.state is not SourceState.OPEN:
             log.info("%s: open at %d baud", self.url, self.baud)
+            if (self.low_latency.timer_ms or 0) > 1:
+                log.warning("%s: the adapter holds bytes up to %d ms (latency_timer); see "
+                            "the README's udev rule to set it to 1 ms", self.url,
+                            self.low_latency.timer_ms)
         self.state = SourceState.OPEN
         self.error = ""
         self._backoff = BACKOFF_START_S
@@ -144,8 +161,12 @@ class SerialSource(Source):
             fd = getattr(port, "fd", None)
             if fd is not None:
                 # A local device: one select and one read take whatever has arrived, where
-                # pyserial's read(1) would return the first byte alone.
-                ready, _, _ = select.select([fd], [], [], READ_TIMEOUT_S)
+                # pyserial's read(1) would return the first byte alone. With no idle timeout
+                # an idle line costs no wake-ups at all; wake() interrupts the wait.
+                ready, _, _ = select.select([fd, self._wake_r], [], [], self.idle_timeout)
+                if self._wake_r in ready:
+                    self._drain_wake()
+                    return time.time_ns(), b""
                 data = os.read(fd, 4096) if ready else b""
                 if ready and not data:
                     raise serial.SerialException("device returned no data (disconnected?)")
@@ -156,6 +177,18 @@ class SerialSource(Source):
             self._lost(str(e) or type(e).__name__)
             return time.time_ns(), b""
         return time.time_ns(), data
+
+    def wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"\0")
+        except OSError:  # already woken (pipe full) or closed
+            pass
+
+    def _drain_wake(self) -> None:
+        try:
+            os.read(self._wake_r, 64)
+        except OSError:
+            pass
 
     def _lost(self, reason: str) -> None:
         log.warning("%s: lost (%s); reconnecting", self.url, reason)

@@ -136,6 +136,8 @@ def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
         assert isinstance(h, Health)
         assert h.team == 1234 and h.detected_mode == "rc" and h.teams_seen == (1234,)
         assert h.source == pty.device and h.source_state == "open"
+        # A pty has neither knob; the gateway says so instead of failing.
+        assert h.extra["serial_low_latency"] is False and h.extra["latency_timer_ms"] is None
 
 
 SUBSCRIBER = r"""

@@ -129,7 +129,8 @@ def test_stream_vector_at_every_chunk_size(case: dict[str, Any]) -> None:
 @pytest.mark.parametrize("case", vector_params("invalid"))
 def test_invalid_payload_rejected(case: dict[str, Any]) -> None:
     with pytest.raises(MessageError) as e:
-        decode_message(bytes.fromhex(case["msgpack"]), case["kind"])
+        decode_message(bytes.fromhex(case["msgpack"]), case["kind"], case.get("team"),
+                       case.get("gateway"))
     assert str(e.value)
 
 

@@ -168,9 +168,13 @@ def raw_and_health() -> None:
         rates_hz={}, expected_rates_hz={}, resyncs=0, candidates_rejected=0, team_changes=0,
         undefined_frames=0, reconnects=2, published=3, recording="/var/log/ifi/x.ifirec",
     )
+    h3 = Health(**{**h.to_dict(), "teams_seen": (1234,), "recording": "",
+                   "recording_error": "/var/lib/ifi/robot-pc-20261214T221500-001.ifirec: "
+                                      "No space left on device; recording stopped"})
     write("health", "<prefix>/gateway/<name>/health messages", [
         {"name": "healthy-rc", "message": h.to_dict(), "msgpack": h.to_msgpack().hex()},
         {"name": "device-lost", "message": h2.to_dict(), "msgpack": h2.to_msgpack().hex()},
+        {"name": "recording-failed", "message": h3.to_dict(), "msgpack": h3.to_msgpack().hex()},
     ])
 
 
@@ -310,8 +314,100 @@ def invalid() -> None:
          "msgpack": msgpack.packb({"seq": 1, "rx_time_ns": 2, "frame": "bogus", "team": 3,
                                    "raw": bytes(26)}, use_bin_type=True).hex()},
     ]
-    write("invalid", "payloads every client must reject with an error naming the problem",
-          cases)
+    cases += _hostile(good, health)
+    write("invalid", "payloads every client must reject with an error naming the problem; "
+          "`team` and `gateway`, where given, are the key's (the payload is published under "
+          "another team's or gateway's key)", cases)
+
+
+def _pack_hex(d: dict[str, Any]) -> str:
+    return msgpack.packb(d, use_bin_type=True).hex()
+
+
+def _hostile(status: Frame, health: dict[str, Any]) -> list[dict[str, Any]]:
+    """What another session could put on a gateway's keys: each case well formed but for its
+    one lie, so a client that only checked types would deliver it."""
+    rc = Simulator()
+    d = status.to_dict()
+    legacy = decode_packet(rc.packet(2), False)
+    oi = decode_packet(Simulator(source="oi").packet(0), True)
+    assert legacy is not None and oi is not None
+    other_team = decode_packet(Simulator(team=321).packet(0), False)
+    assert other_team is not None
+    no_marker = decode_packet(b"\x00\x00" + rc.packet(0)[2:], False)
+    assert no_marker is not None
+    as_ext = bytearray(status.raw)
+    as_ext[11] &= 0x7F  # CTRL_C bit 7 clear, CTRL_A bit 4 set: Extended type bits
+    raw_msg = {"seq": 1, "rx_time_ns": T0, "frame": "status", "team": 1234, "raw": status.raw}
+    main, backup = d["main_battery_raw"], d["backup_battery_raw"]
+    assert main and backup, "the simulator's first status has both batteries non-zero"
+    return [
+        {"name": "volts-zero-for-nonzero-raw", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_volts": 0.0}),
+         "note": "a valid-looking status with 0.0 V, as an attacker put it"},
+        {"name": "volts-nan", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_volts": float("nan")})},
+        {"name": "volts-infinite", "kind": "status",
+         "msgpack": _pack_hex({**d, "backup_battery_volts": float("inf")})},
+        {"name": "volts-negative", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_volts": -main * 0.0611,
+                               "backup_battery_volts": -backup * 0.0611})},
+        {"name": "volts-scale-over-bound", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_volts": main * 2.0,
+                               "backup_battery_volts": backup * 2.0}),
+         "note": "one scale for both batteries, but 2 V a count: 255 counts would read 510 V"},
+        {"name": "volts-scales-differ", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_volts": main * 0.0637}),
+         "note": "main at 0.0637 V a count, backup at 15.64/256"},
+        {"name": "field-disagrees-with-raw", "kind": "status",
+         "msgpack": _pack_hex({**d, "main_battery_raw": (main + 1) % 256,
+                               "main_battery_volts": (main + 1) % 256 * 15.64 / 256})},
+        {"name": "pwm-disagrees-with-raw", "kind": "legacy",
+         "msgpack": _pack_hex({**legacy.to_dict(), "pwm": [127] * 14})},
+        {"name": "oi-port-disagrees-with-raw", "kind": "oi",
+         "msgpack": _pack_hex({**oi.to_dict(), "ports": [
+             {**p, "x": (p["x"] + 1) % 256} for p in oi.to_dict()["ports"]]})},
+        {"name": "team-disagrees-with-raw", "kind": "status",
+         "msgpack": _pack_hex({**d, "team": 321})},
+        {"name": "team-disagrees-with-key", "kind": "status", "team": 1234,
+         "msgpack": other_team.to_msgpack().hex(),
+         "note": "a consistent frame of team 321 published under team 1234's key"},
+        {"name": "raw-without-marker", "kind": "status", "msgpack": no_marker.to_msgpack().hex(),
+         "note": "every field agrees with raw, but raw does not start with ff ff"},
+        {"name": "type-bits-disagree-with-kind", "kind": "status",
+         "msgpack": _pack_hex({**d, "raw": bytes(as_ext), "ctrl_c": as_ext[11],
+                               "moding_c": as_ext[11] >> 6})},
+        {"name": "padded-over-size-bound", "kind": "status",
+         "msgpack": _pack_hex({**d, "padding": "x" * 4096}),
+         "note": "valid fields padded past the 2048-byte bound on a frame"},
+        {"name": "raw-team-disagrees-with-packet", "kind": "raw",
+         "msgpack": _pack_hex({**raw_msg, "team": 321})},
+        {"name": "raw-frame-disagrees-with-type-bits", "kind": "raw",
+         "msgpack": _pack_hex({**raw_msg, "frame": "legacy"})},
+        {"name": "raw-packet-without-marker", "kind": "raw",
+         "msgpack": _pack_hex({**raw_msg, "raw": b"\x00\x00" + status.raw[2:]})},
+        {"name": "raw-team-disagrees-with-key", "kind": "raw", "team": 321,
+         "msgpack": _pack_hex(raw_msg)},
+        {"name": "health-uptime-nan", "kind": "health",
+         "msgpack": _pack_hex({**health, "uptime_s": float("nan")})},
+        {"name": "health-rate-infinite", "kind": "health",
+         "msgpack": _pack_hex({**health, "rates_hz": {**health["rates_hz"],
+                                                      "status": float("inf")}})},
+        {"name": "health-rate-unknown-kind", "kind": "health",
+         "msgpack": _pack_hex({**health, "rates_hz": {"evil": 1.0}})},
+        {"name": "health-extra-holds-bytes", "kind": "health",
+         "msgpack": _pack_hex({**health, "extra": {"zenoh_state": b"\xff\x00"}}),
+         "note": "bytes in extra once cut off every ifi-web page"},
+        {"name": "health-extra-holds-nan", "kind": "health",
+         "msgpack": _pack_hex({**health, "extra": {"load": float("nan")}})},
+        {"name": "health-extra-nested", "kind": "health",
+         "msgpack": _pack_hex({**health, "extra": {"deep": {"deeper": [1]}}})},
+        {"name": "health-name-disagrees-with-key", "kind": "health",
+         "gateway": "robot-pc-ttyUSB0",
+         "msgpack": _pack_hex({**health, "name": "evil"})},
+        {"name": "health-padded-over-size-bound", "kind": "health",
+         "msgpack": _pack_hex({**health, "padding": "x" * 20000})},
+    ]
 
 
 def main() -> None:

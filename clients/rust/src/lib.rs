@@ -49,6 +49,27 @@ pub enum Error {
         field: &'static str,
         value: String,
     },
+    /// A field that is not what decoding the message's own `raw` gives: not what a gateway
+    /// would have sent.
+    DisagreesWithRaw {
+        what: &'static str,
+        field: String,
+        found: String,
+        raw_says: String,
+    },
+    /// A payload larger than any the gateway sends.
+    TooLarge {
+        what: &'static str,
+        len: usize,
+        max: usize,
+    },
+    /// A message published under another team's or gateway's key.
+    KeyMismatch {
+        what: &'static str,
+        field: &'static str,
+        found: String,
+        key: String,
+    },
     /// A JSON message that does not fit its type.
     Json { reason: String },
     /// Bytes that are not a packet.
@@ -70,6 +91,24 @@ impl std::fmt::Display for Error {
             Error::Invalid { what, field, value } => {
                 write!(f, "{what}: field {field} is out of range: {value}")
             }
+            Error::DisagreesWithRaw {
+                what,
+                field,
+                found,
+                raw_says,
+            } => write!(
+                f,
+                "{what}: field {field} disagrees with raw: {found}, raw says {raw_says}"
+            ),
+            Error::TooLarge { what, len, max } => {
+                write!(f, "{what}: payload of {len} bytes, over the {max}-byte bound")
+            }
+            Error::KeyMismatch {
+                what,
+                field,
+                found,
+                key,
+            } => write!(f, "{what}: field {field} is {found} under the key of {key}"),
             Error::Json { reason } => write!(f, "bad JSON message: {reason}"),
             Error::Packet(e) => write!(f, "{e}"),
             Error::Config { reason } => write!(f, "bad session options: {reason}"),

@@ -14,6 +14,19 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 /// IFI's default code: volts = raw * 15.64 / 256 (computed as raw * (15.64 / 256) in f64).
 pub const DEFAULT_BATTERY_SCALE: f64 = 15.64 / 256.0;
 
+/// Volts per battery count a status frame may use: above this a byte reads over 255 V.
+pub const MAX_BATTERY_SCALE: f64 = 1.0;
+
+/// The largest payload of a frame, a raw packet and a health message. The gateway's are far
+/// smaller; anything bigger is padding or an attack, refused before it is decoded.
+pub const MAX_FRAME_PAYLOAD: usize = 2048;
+pub const MAX_RAW_PAYLOAD: usize = 256;
+pub const MAX_HEALTH_PAYLOAD: usize = 16384;
+
+/// Bounds on health's `extra`: a few scalars a page or a terminal can show.
+pub const MAX_EXTRA_ITEMS: usize = 32;
+pub const MAX_EXTRA_TEXT: usize = 1024;
+
 /// The four frame kinds; `Raw` and `Health` name the other published keys.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -291,6 +304,10 @@ pub struct Health {
     pub published: u64,
     pub recording: String,
     pub extra: IndexMap<String, rmpv::Value>,
+    /// Why recording stopped (disk full, file removed, permission), "" while it works.
+    /// Absent from older gateways' health.
+    #[serde(default)]
+    pub recording_error: String,
 }
 
 /// Any decoded frame.
@@ -357,11 +374,85 @@ impl Frame {
         Frame::from_msgpack_as(payload, kind)
     }
 
-    /// Decode a frame that must be of `kind`.
+    /// Decode a frame that must be of `kind`, and that must be exactly what a gateway would
+    /// have sent (see [`Frame::check_raw`]).
     pub fn from_msgpack_as(payload: &[u8], kind: FrameKind) -> Result<Frame, Error> {
+        if payload.len() > MAX_FRAME_PAYLOAD {
+            return Err(Error::TooLarge {
+                what: kind.as_str(),
+                len: payload.len(),
+                max: MAX_FRAME_PAYLOAD,
+            });
+        }
         let frame = Self::decode_unchecked(payload, kind)?;
         frame.validate()?;
+        frame.check_raw()?;
         Ok(frame)
+    }
+
+    /// Every field equal to decoding the frame's own `raw` (the OI layout for an `oi` frame,
+    /// the frame-type bits for the rest), the `ff ff` marker in place, battery volts on one
+    /// finite scale (see [`battery_scale`]).
+    pub fn check_raw(&self) -> Result<(), Error> {
+        let kind = self.kind();
+        let what = kind.as_str();
+        let raw = self.raw();
+        if raw.len() < 2 || raw[0] != 0xFF || raw[1] != 0xFF {
+            return Err(Error::Invalid {
+                what,
+                field: "raw",
+                value: "no ff ff marker".into(),
+            });
+        }
+        let scale = match self {
+            Frame::Status(s) => battery_scale(s)?,
+            _ => DEFAULT_BATTERY_SCALE,
+        };
+        let source = if kind == FrameKind::Oi {
+            crate::decode::Source::Oi
+        } else {
+            crate::decode::Source::Rc
+        };
+        let opts = crate::decode::DecodeOptions {
+            seq: self.seq(),
+            rx_time_ns: for_each_frame!(self, f => f.rx_time_ns),
+            battery_scale: scale,
+        };
+        let mut want = crate::decode::decode_packet(raw, source, opts).map_err(|e| {
+            Error::Invalid {
+                what,
+                field: "raw",
+                value: e.to_string(),
+            }
+        })?;
+        if want.kind() != kind {
+            return Err(Error::DisagreesWithRaw {
+                what,
+                field: "frame".into(),
+                found: what.into(),
+                raw_says: want.kind().as_str().into(),
+            });
+        }
+        if let (Frame::Status(w), Frame::Status(s)) = (&mut want, self) {
+            // Checked above against one scale, within rounding.
+            w.main_battery_volts = s.main_battery_volts;
+            w.backup_battery_volts = s.backup_battery_volts;
+        }
+        if want == *self {
+            return Ok(());
+        }
+        let (found, says) = (self.to_json(), want.to_json());
+        let field = found
+            .as_object()
+            .and_then(|o| o.iter().find(|(k, v)| says.get(k.as_str()) != Some(*v)))
+            .map(|(k, _)| k.clone())
+            .unwrap_or_default();
+        Err(Error::DisagreesWithRaw {
+            what,
+            found: found.get(&field).map(|v| v.to_string()).unwrap_or_default(),
+            raw_says: says.get(&field).map(|v| v.to_string()).unwrap_or_default(),
+            field,
+        })
     }
 
     /// The checks the schemas make beyond types: ranges, lengths, derived fields.
@@ -415,45 +506,212 @@ impl Frame {
     }
 }
 
+/// The volts-per-count a status frame's gateway used, recovered from the frame: both
+/// batteries on one finite scale in (0, MAX_BATTERY_SCALE] within rounding, 0 V for a raw 0.
+/// Clients do not know the gateway's `--battery-scale`; this is how the volts are checked.
+pub fn battery_scale(s: &StatusFrame) -> Result<f64, Error> {
+    let mut scale = 0.0f64;
+    for (raw, volts, field) in [
+        (s.main_battery_raw, s.main_battery_volts, "main_battery_volts"),
+        (
+            s.backup_battery_raw,
+            s.backup_battery_volts,
+            "backup_battery_volts",
+        ),
+    ] {
+        let bad = |value: String| Error::Invalid {
+            what: "status",
+            field,
+            value,
+        };
+        if !volts.is_finite() {
+            return Err(bad(volts.to_string()));
+        }
+        if raw == 0 {
+            if volts != 0.0 {
+                return Err(bad(format!("{volts} V for 0 counts")));
+            }
+            continue;
+        }
+        let k = volts / f64::from(raw);
+        if !(k > 0.0 && k <= MAX_BATTERY_SCALE) {
+            return Err(bad(format!(
+                "{volts} V for {raw} counts, not 0-{MAX_BATTERY_SCALE} V a count"
+            )));
+        }
+        if scale != 0.0 && (k - scale).abs() > 1e-9 * k.max(scale) {
+            return Err(bad("main and backup battery volts use different scales".into()));
+        }
+        if scale == 0.0 {
+            scale = k;
+        }
+    }
+    Ok(if scale == 0.0 {
+        DEFAULT_BATTERY_SCALE
+    } else {
+        scale
+    })
+}
+
+fn check_extra(extra: &IndexMap<String, rmpv::Value>) -> Result<(), Error> {
+    let bad = |value: String| Error::Invalid {
+        what: "health",
+        field: "extra",
+        value,
+    };
+    if extra.len() > MAX_EXTRA_ITEMS {
+        return Err(bad(format!("{} entries", extra.len())));
+    }
+    for (k, v) in extra {
+        let ok = k.chars().count() <= 64
+            && match v {
+                rmpv::Value::Nil | rmpv::Value::Boolean(_) => true,
+                rmpv::Value::Integer(i) => i.as_i64().is_some(),
+                rmpv::Value::F32(f) => f.is_finite(),
+                rmpv::Value::F64(f) => f.is_finite(),
+                rmpv::Value::String(s) => s
+                    .as_str()
+                    .is_some_and(|t| t.chars().count() <= MAX_EXTRA_TEXT),
+                _ => false,
+            };
+        if !ok {
+            return Err(bad(format!("{k:?} holds {v}")));
+        }
+    }
+    Ok(())
+}
+
+fn check_health(h: &Health) -> Result<(), Error> {
+    let bad = |field, value| Error::Invalid {
+        what: "health",
+        field,
+        value,
+    };
+    if !(-1..=4095).contains(&h.team) {
+        return Err(bad("team", h.team.to_string()));
+    }
+    if let Some(t) = h.teams_seen.iter().find(|t| **t > 4095) {
+        return Err(bad("teams_seen", t.to_string()));
+    }
+    if !h.uptime_s.is_finite() {
+        return Err(bad("uptime_s", h.uptime_s.to_string()));
+    }
+    for (field, rates) in [
+        ("rates_hz", &h.rates_hz),
+        ("expected_rates_hz", &h.expected_rates_hz),
+    ] {
+        for (k, v) in rates {
+            if FrameKind::parse(k).is_none() || !v.is_finite() {
+                return Err(bad(field, format!("{k:?}: {v}")));
+            }
+        }
+    }
+    check_extra(&h.extra)
+}
+
+fn check_raw_packet(r: &RawPacket) -> Result<(), Error> {
+    let bad = |field, value| Error::Invalid {
+        what: "raw",
+        field,
+        value,
+    };
+    if r.frame != "undefined" && FrameKind::parse(&r.frame).is_none() {
+        return Err(bad("frame", r.frame.clone()));
+    }
+    if r.team > 4095 {
+        return Err(bad("team", r.team.to_string()));
+    }
+    if r.raw.len() != crate::decode::PACKET_SIZE {
+        return Err(bad("raw", format!("{} bytes", r.raw.len())));
+    }
+    if r.raw[0] != 0xFF || r.raw[1] != 0xFF {
+        return Err(bad("raw", "no ff ff marker".into()));
+    }
+    let disagrees = |field: &str, found: String, raw_says: String| Error::DisagreesWithRaw {
+        what: "raw",
+        field: field.into(),
+        found,
+        raw_says,
+    };
+    let team = u16::from(r.raw[crate::decode::CTRL_A_OFFSET] & 0x0F) << 8
+        | u16::from(r.raw[crate::decode::CTRL_B_OFFSET]);
+    if r.team != team {
+        return Err(disagrees("team", r.team.to_string(), team.to_string()));
+    }
+    let said = crate::decode::frame_type(&r.raw).map_or("undefined", FrameKind::as_str);
+    if r.frame != "oi" && r.frame != said {
+        return Err(disagrees("frame", r.frame.clone(), said.into()));
+    }
+    Ok(())
+}
+
 impl Message {
-    /// Decode a payload published under a key of `kind`.
+    /// Decode a payload published under a key of `kind`, checked as if the network lied:
+    /// bounded size, finite floats, fields that agree with `raw`.
     pub fn from_msgpack(payload: &[u8], kind: Kind) -> Result<Message, Error> {
+        let max = match kind {
+            Kind::Frame(_) => MAX_FRAME_PAYLOAD,
+            Kind::Raw => MAX_RAW_PAYLOAD,
+            Kind::Health => MAX_HEALTH_PAYLOAD,
+        };
+        if payload.len() > max {
+            return Err(Error::TooLarge {
+                what: kind.as_str(),
+                len: payload.len(),
+                max,
+            });
+        }
         Ok(match kind {
             Kind::Frame(k) => Message::Frame(Frame::from_msgpack_as(payload, k)?),
             Kind::Raw => {
                 let r: RawPacket = decode(payload, "raw")?;
-                let bad = |field, value| Error::Invalid {
-                    what: "raw",
-                    field,
-                    value,
-                };
-                if r.frame != "undefined" && FrameKind::parse(&r.frame).is_none() {
-                    return Err(bad("frame", r.frame));
-                }
-                if r.team > 4095 {
-                    return Err(bad("team", r.team.to_string()));
-                }
-                if r.raw.len() != crate::decode::PACKET_SIZE {
-                    return Err(bad("raw", format!("{} bytes", r.raw.len())));
-                }
+                check_raw_packet(&r)?;
                 Message::Raw(r)
             }
             Kind::Health => {
                 let h: Health = decode(payload, "health")?;
-                let bad = |field, value| Error::Invalid {
-                    what: "health",
-                    field,
-                    value,
-                };
-                if !(-1..=4095).contains(&h.team) {
-                    return Err(bad("team", h.team.to_string()));
-                }
-                if let Some(t) = h.teams_seen.iter().find(|t| **t > 4095) {
-                    return Err(bad("teams_seen", t.to_string()));
-                }
+                check_health(&h)?;
                 Message::Health(Box::new(h))
             }
         })
+    }
+
+    /// `from_msgpack`, and the message must belong to its key: a frame or raw packet to the
+    /// key's `team`, a health message to the key's gateway `name`.
+    pub fn from_msgpack_for_key(
+        payload: &[u8],
+        kind: Kind,
+        team: Option<u16>,
+        name: Option<&str>,
+    ) -> Result<Message, Error> {
+        let msg = Self::from_msgpack(payload, kind)?;
+        let what = kind.as_str();
+        let found_team = match &msg {
+            Message::Frame(f) => Some(f.team()),
+            Message::Raw(r) => Some(r.team),
+            Message::Health(_) => None,
+        };
+        if let (Some(want), Some(found)) = (team, found_team) {
+            if want != found {
+                return Err(Error::KeyMismatch {
+                    what,
+                    field: "team",
+                    found: found.to_string(),
+                    key: format!("team {want}"),
+                });
+            }
+        }
+        if let (Some(want), Message::Health(h)) = (name, &msg) {
+            if h.name != want {
+                return Err(Error::KeyMismatch {
+                    what,
+                    field: "name",
+                    found: format!("{:?}", h.name),
+                    key: format!("gateway {want:?}"),
+                });
+            }
+        }
+        Ok(msg)
     }
 
     pub fn to_msgpack(&self) -> Vec<u8> {

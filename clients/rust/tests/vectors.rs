@@ -108,7 +108,9 @@ fn invalid_vectors_are_refused_with_a_reason() {
     for case in cases("invalid") {
         let name = case["name"].as_str().unwrap();
         let kind = Kind::parse(case["kind"].as_str().unwrap()).unwrap();
-        let err = Message::from_msgpack(&hex(&case["msgpack"]), kind)
+        let team = case["team"].as_u64().map(|t| t as u16);
+        let gateway = case["gateway"].as_str();
+        let err = Message::from_msgpack_for_key(&hex(&case["msgpack"]), kind, team, gateway)
             .expect_err(&format!("{name}: accepted"));
         assert!(!err.to_string().is_empty());
     }

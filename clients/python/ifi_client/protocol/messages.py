@@ -13,7 +13,8 @@ immutable named tuples shared from lookup tables.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, fields
+import math
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar, NamedTuple, get_type_hints
 
 import msgpack
@@ -326,6 +327,8 @@ class Health:
     published: int
     recording: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    #: Why recording stopped (disk full, file removed, permission), or "" while it works.
+    recording_error: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -391,6 +394,8 @@ def _check(kind: str, name: str, value: Any, expected: Any,
             raise bad
         return value
     if expected is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            raise bad
         return float(value)
     if expected in (bool, bytes, str) and isinstance(value, expected):
         if expected is bytes and base in _LENGTHS and len(value) != _LENGTHS[base]:
@@ -412,12 +417,38 @@ def _check(kind: str, name: str, value: Any, expected: Any,
         key_type, value_type = expected.__args__
         if base == "packets" and set(value) != set(_PACKET_KINDS):
             raise bad
+        if base in ("rates_hz", "expected_rates_hz") and not set(value) <= set(FRAME_KINDS):
+            raise bad
         if value_type is Any:
-            return value
+            return _check_extra(kind, name, value)
         return {_check(kind, f"{name} key", k, key_type, ranges, default_range):
                 _check(kind, f"{name}[{k!r}]", v, value_type, ranges, default_range)
                 for k, v in value.items()}
     raise bad
+
+
+#: Bounds on what health's ``extra`` may hold: a few scalars a page or a terminal can show.
+MAX_EXTRA_ITEMS = 32
+MAX_EXTRA_TEXT = 1024
+_I64 = (-(2**63), 2**63 - 1)
+
+
+def _check_extra(kind: str, name: str, value: dict[Any, Any]) -> dict[str, Any]:
+    """A map of scalars only: text, whole numbers, finite floats, booleans, nil. Bytes, NaN
+    or nested maps here once broke every dashboard page."""
+    if len(value) > MAX_EXTRA_ITEMS:
+        raise MessageError(f"{kind}: field {name!r} has {len(value)} entries, over "
+                           f"{MAX_EXTRA_ITEMS}")
+    for k, v in value.items():
+        ok = isinstance(k, str) and len(k) <= 64 and (
+            v is None or isinstance(v, bool)
+            or (isinstance(v, int) and _I64[0] <= v <= _I64[1])
+            or (isinstance(v, float) and math.isfinite(v))
+            or (isinstance(v, str) and len(v) <= MAX_EXTRA_TEXT))
+        if not ok:
+            raise MessageError(f"{kind}: field {name}[{k!r}] is not a finite number, text, "
+                               f"boolean or nil: {v!r:.80}")
+    return value
 
 
 def frame_from_dict(d: dict[str, Any]) -> Frame:
@@ -452,16 +483,29 @@ def raw_from_dict(d: dict[str, Any]) -> RawPacket:
     return RawPacket(**args)
 
 
+#: Health fields appended after the first release: an older gateway does not send them.
+_HEALTH_OPTIONAL = {"recording_error"}
+
+
 def health_from_dict(d: dict[str, Any]) -> Health:
     """A Health message from its wire map; fields this version does not know are ignored,
     so an older client reads a newer gateway's health."""
     args = {}
     for f in fields(Health):
         if f.name not in d:
+            if f.name in _HEALTH_OPTIONAL:
+                continue
             raise MessageError(f"health: missing field {f.name!r}")
         args[f.name] = _check("health", f.name, d[f.name], _HEALTH_HINTS[f.name],
                               _HEALTH_INT_RANGES, U64)
     return Health(**args)
+
+
+#: The largest payload each kind may have. The gateway's are far smaller (a frame ~600 bytes,
+#: health ~800); anything bigger is padding or an attack, dropped before it is unpacked.
+MAX_PAYLOAD = {"frame": 2048, "raw": 256, "health": 16384}
+#: Volts per battery count: above this a byte would read more than 255 V.
+MAX_BATTERY_SCALE = 1.0
 
 
 def unpack(payload: bytes) -> dict[str, Any]:
@@ -474,14 +518,102 @@ def unpack(payload: bytes) -> dict[str, Any]:
     return d
 
 
-def decode_message(payload: bytes, kind: str) -> Message:
-    """Decode a payload published under the key for ``kind`` (a frame kind, "raw" or "health")."""
-    d = unpack(payload)
-    if kind == "raw":
-        return raw_from_dict(d)
-    if kind == "health":
-        return health_from_dict(d)
-    frame = frame_from_dict(d)
-    if frame.FRAME != kind:
-        raise MessageError(f"expected a {kind} frame, got {frame.FRAME}")
+def battery_scale(frame: StatusFrame) -> float:
+    """The volts-per-count the gateway used, recovered from the frame; MessageError unless
+    both batteries agree on one finite scale in (0, MAX_BATTERY_SCALE] (a raw reading of 0 must
+    read 0 V). The gateway's ``--battery-scale`` is not known to clients, so this is how
+    "volts equal to decoding raw" is checked."""
+    scale = 0.0
+    for raw, volts, name in ((frame.main_battery_raw, frame.main_battery_volts,
+                              "main_battery_volts"),
+                             (frame.backup_battery_raw, frame.backup_battery_volts,
+                              "backup_battery_volts")):
+        if not math.isfinite(volts):
+            raise MessageError(f"status: field {name!r} is not finite: {volts!r}")
+        if raw == 0:
+            if volts != 0.0:
+                raise MessageError(f"status: field {name!r} is {volts!r} V for 0 counts")
+            continue
+        s = volts / raw
+        if not 0.0 < s <= MAX_BATTERY_SCALE:
+            raise MessageError(f"status: field {name!r} is {volts!r} V for {raw} counts, "
+                               f"not 0-{MAX_BATTERY_SCALE} V a count")
+        if scale and not math.isclose(s, scale, rel_tol=1e-9):
+            raise MessageError("status: main and backup battery volts use different scales")
+        scale = scale or s
+    return scale or DEFAULT_BATTERY_SCALE
+
+
+def check_frame(frame: Frame) -> Frame:
+    """``frame`` if it is exactly what the gateway would have sent: every field equal to
+    decoding its own ``raw`` (the OI layout for an ``oi`` frame, the frame-type bits for the
+    rest), the sync marker in place; else MessageError naming the first field that differs."""
+    from ifi_client.protocol.packet import decode_packet  # packet imports this module
+
+    kind = frame.FRAME
+    raw = frame.raw
+    if raw[:2] != b"\xff\xff":
+        raise MessageError(f"{kind}: raw does not start with the ff ff marker: {raw[:2].hex()}")
+    status = isinstance(frame, StatusFrame)
+    scale = battery_scale(frame) if status else DEFAULT_BATTERY_SCALE
+    want = decode_packet(raw, kind == "oi", frame.seq, frame.rx_time_ns, scale)
+    if want is None:
+        raise MessageError(f"{kind}: raw holds the undefined frame type")
+    if type(want) is not type(frame):
+        raise MessageError(f"{kind}: raw holds a {want.FRAME} frame")
+    if status:  # checked above against one scale, within rounding
+        want = replace(want, main_battery_volts=frame.main_battery_volts,
+                       backup_battery_volts=frame.backup_battery_volts)
+    if want != frame:
+        for f in fields(frame):
+            if getattr(want, f.name) != getattr(frame, f.name):
+                raise MessageError(f"{kind}: field {f.name!r} disagrees with raw: "
+                                   f"{getattr(frame, f.name)!r:.80}, raw says "
+                                   f"{getattr(want, f.name)!r:.80}")
     return frame
+
+
+def check_raw(msg: RawPacket) -> RawPacket:
+    """``msg`` if its team and frame kind are what its 26 bytes say (any type bits for
+    ``oi``, whose layout has none) and the marker is in place; else MessageError."""
+    raw = msg.raw
+    if raw[:2] != b"\xff\xff":
+        raise MessageError(f"raw: raw does not start with the ff ff marker: {raw[:2].hex()}")
+    team = (raw[7] & 0x0F) << 8 | raw[9]
+    if msg.team != team:
+        raise MessageError(f"raw: field 'team' is {msg.team}, raw says {team}")
+    bits = (raw[11] >> 6 & 2) | (raw[7] >> 4 & 1)
+    said = ("legacy", "extended", "undefined", "status")[bits]
+    if msg.frame != "oi" and msg.frame != said:
+        raise MessageError(f"raw: field 'frame' is {msg.frame!r}, raw says {said!r}")
+    return msg
+
+
+def decode_message(payload: bytes, kind: str, team: int | None = None,
+                   name: str | None = None) -> Message:
+    """Decode a payload published under the key for ``kind`` (a frame kind, "raw" or "health")
+    and check it as if the network lied: bounded size, finite floats, fields that agree with
+    ``raw``, and, when given, the key's ``team`` (frames, raw) or gateway ``name`` (health).
+    Anything else raises MessageError naming what is wrong."""
+    bound = MAX_PAYLOAD.get(kind, MAX_PAYLOAD["frame"])
+    if len(payload) > bound:
+        raise MessageError(f"{kind}: payload of {len(payload)} bytes, over the {bound}-byte "
+                           f"bound")
+    d = unpack(payload)
+    if kind == "health":
+        h = health_from_dict(d)
+        if name is not None and h.name != name:
+            raise MessageError(f"health: field 'name' is {h.name!r:.80} under the key of "
+                               f"gateway {name!r}")
+        return h
+    msg: Frame | RawPacket
+    if kind == "raw":
+        msg = check_raw(raw_from_dict(d))
+    else:
+        msg = frame_from_dict(d)
+        if msg.FRAME != kind:
+            raise MessageError(f"expected a {kind} frame, got {msg.FRAME}")
+        check_frame(msg)
+    if team is not None and msg.team != team:
+        raise MessageError(f"{kind}: field 'team' is {msg.team} under the key of team {team}")
+    return msg

@@ -9,6 +9,12 @@
 Subscriptions use zenoh-ext's AdvancedSubscriber: with ``history=True`` the gateway's cache
 hands over the latest message of every matching key the moment you join, and gateways that
 start later are found by themselves.
+
+Every sample, cached sample and reply is checked before it is delivered (``decode_message``:
+what the gateway would have sent, under its own key); the rest is dropped and counted. A client
+pinned to one gateway (``pin_gateway``) also drops whatever does not come from that gateway's
+Zenoh session. Session ids are not signatures: the pin guards against mistakes and a second
+gateway, not an attacker (that is the secure profile's job, ``deploy/``).
 """
 
 from __future__ import annotations
@@ -16,7 +22,9 @@ from __future__ import annotations
 import collections
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
+from functools import cached_property
 from typing import Any
 
 import zenoh
@@ -28,6 +36,114 @@ from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
 from ifi_client.protocol.messages import Health, Message, MessageError, decode_message
 
 DEFAULT_QUEUE = 1024
+#: A pinned gateway's session that has sent no health this long may be replaced by a new
+#: one under the same name (the gateway restarted).
+PIN_SILENT_S = 3.0
+#: Two sessions heard for one team within this window are reported.
+CONFLICT_WINDOW_S = 3.0
+MAX_SESSIONS_PER_TEAM = 8
+# Queries take every reply: Zenoh's default consolidation keeps one reply per key, so any
+# session's answer could hide the gateway's.
+_ALL_REPLIES = zenoh.ConsolidationMode.NONE
+
+
+def sample_session(sample: Any) -> str | None:
+    """The id of the Zenoh session that stamped a sample (the gateway stamps its own), or
+    None for an unstamped one."""
+    ts = sample.timestamp
+    return str(ts.get_id()) if ts is not None else None
+
+
+def reply_session(reply: Any) -> str | None:
+    """The id of the Zenoh session that sent a reply, or None."""
+    rid = reply.replier_id
+    return str(rid.zid) if rid is not None else None
+
+
+class Sources:
+    """Which Zenoh sessions speak for the gateways a client hears.
+
+    Pinned (``pin``, a gateway name), only the session that publishes that gateway's health
+    is accepted; it is learned from the first health heard under the name and replaced only
+    once it has been silent ``PIN_SILENT_S`` or its liveliness token is gone. Unpinned,
+    every session is accepted, and a second session publishing for a team within
+    ``CONFLICT_WINDOW_S`` is counted in ``conflicts`` and passed to ``on_conflict(team,
+    sessions)`` (on a Zenoh thread), so tools can say so. Tables are bounded (4096 teams,
+    ``MAX_SESSIONS_PER_TEAM`` each).
+
+    The session id is whatever the sample's timestamp says. It is not a signature: any
+    session can claim any id, and a gateway that is itself the router stamps what clients
+    send through it with its own id. This guards against mistakes and a second gateway, not
+    an attacker.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.pin: str | None = None
+        self.session: str | None = None  # the pinned gateway's session, once heard
+        self.rejected = 0  # samples and replies refused by the pin
+        self.conflicts = 0
+        self.on_conflict: Callable[[int, list[str]], Any] | None = None
+        self._clock = clock
+        self._heard = 0.0
+        self._teams: dict[int, dict[str, float]] = {}
+        self._lock = threading.Lock()
+
+    def learn(self, name: str, session: str | None) -> bool:
+        """A valid health message of ``name`` from ``session``: whether it is the pinned
+        gateway's (learning the session if none is known, or the known one fell silent)."""
+        if self.pin is None or name != self.pin or session is None:
+            return False
+        now = self._clock()
+        with self._lock:
+            if (self.session is None or session == self.session
+                    or now - self._heard > PIN_SILENT_S):
+                self.session, self._heard = session, now
+                return True
+            self.rejected += 1
+            return False
+
+    def forget(self, name: str) -> None:
+        """The pinned gateway's liveliness token went away: its next session may take over."""
+        if name == self.pin:
+            with self._lock:
+                self.session = None
+
+    def accept(self, session: str | None, team: int | None = None) -> bool:
+        """Whether a sample or reply from ``session`` (for ``team``) is let through."""
+        if self.pin is not None:
+            if session is not None and session == self.session:
+                return True
+            with self._lock:
+                self.rejected += 1
+            return False
+        if session is not None and team is not None:
+            self._note(team, session)
+        return True
+
+    def _note(self, team: int, session: str) -> None:
+        now = self._clock()
+        report: list[str] | None = None
+        with self._lock:
+            seen = self._teams.setdefault(team, {})
+            if session not in seen:
+                for s, t in list(seen.items()):
+                    if now - t > CONFLICT_WINDOW_S:
+                        del seen[s]
+                if len(seen) >= MAX_SESSIONS_PER_TEAM:
+                    del seen[min(seen, key=seen.__getitem__)]
+                if seen:
+                    self.conflicts += 1
+                    report = sorted([*seen, session])
+            seen[session] = now
+        if report is not None and self.on_conflict is not None:
+            self.on_conflict(team, report)
+
+    def sessions(self, team: int) -> list[str]:
+        """The sessions heard publishing for ``team`` within the window (unpinned only)."""
+        now = self._clock()
+        with self._lock:
+            return sorted(s for s, t in self._teams.get(team, {}).items()
+                          if now - t <= CONFLICT_WINDOW_S)
 
 
 class Subscription:
@@ -40,8 +156,13 @@ class Subscription:
         self._closed = False
         self._sub: Any = None
         self.dropped = 0
-        self.errors = 0
+        self.errors = 0  # payloads that failed the checks
+        self.rejected = 0  # samples not from the pinned gateway's session
         self.last_error = ""
+
+    def _error(self, text: str) -> None:
+        self.errors += 1
+        self.last_error = text[:300]
 
     def _push(self, msg: Message) -> None:
         with self._ready:
@@ -129,21 +250,23 @@ class Client:
         sub = Subscription(queue_size)
         deliver = callback if callback is not None else sub._push
         prefix = self.prefix
+        sources = self.sources
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             parsed = keys.parse_key(prefix, key)
             if not isinstance(parsed, FrameKey):
-                sub.errors += 1
-                sub.last_error = f"not a telemetry key: {key!r}"
+                sub._error(f"not a telemetry key: {key!r}")
                 return
             if frame == "*" and parsed.kind == keys.RAW:
                 return
+            if not sources.accept(sample_session(sample), parsed.team):
+                sub.rejected += 1
+                return
             try:
-                msg = decode_message(sample.payload.to_bytes(), parsed.kind)
+                msg = decode_message(sample.payload.to_bytes(), parsed.kind, parsed.team)
             except MessageError as e:
-                sub.errors += 1
-                sub.last_error = f"{key}: {e}"
+                sub._error(f"{key}: {e}")
                 return
             deliver(msg)
 
@@ -159,50 +282,127 @@ class Client:
         self._subs.append(sub)
         return sub
 
+    @cached_property
+    def sources(self) -> Sources:
+        """Which sessions speak for the gateways: the pin, conflicts between sessions."""
+        return Sources()
+
+    def pin_gateway(self, name: str, timeout: float = 2.0) -> bool:
+        """Accept only what the Zenoh session of gateway ``name`` sends: its samples,
+        replies and health; every other session's are dropped and counted in
+        ``sources.rejected``. Call before subscribing. Returns whether that gateway's
+        session was heard within ``timeout`` (until it is, nothing is delivered)."""
+        sources = self.sources
+        sources.pin = keys.check_chunk(name, "gateway name")
+        heard = threading.Event()
+
+        def on_health(sample: zenoh.Sample) -> None:
+            try:
+                decode_message(sample.payload.to_bytes(), "health", name=name)
+            except MessageError:
+                return
+            if sources.learn(name, sample_session(sample)):
+                heard.set()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                sources.forget(name)
+
+        health = Subscription(1)
+        health._sub = zenoh.ext.declare_advanced_subscriber(
+            self.session, keys.health_key(self.prefix, name), on_health,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+        token = Subscription(1)
+        token._sub = self.session.liveliness().declare_subscriber(
+            keys.token_key(self.prefix, name), on_token)
+        self._subs += [health, token]
+        return heard.wait(timeout)
+
     def latest(self, frame: str, team: int | str = "*", timeout: float = 2.0) -> Message | None:
         """The current value of one frame kind (or ``raw``) by query, or None if no gateway
-        answered. With ``team="*"``, the first team to answer."""
+        answered. With ``team="*"``, the first team to answer. Replies that fail the checks
+        (or, pinned, come from another session) are skipped: the first valid one wins."""
         if frame not in KINDS:
             raise ValueError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
-        for reply in self.session.get(self.key(frame, team), timeout=timeout):
-            if reply.ok is not None:
-                parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
-                if isinstance(parsed, FrameKey) and parsed.kind == frame:
-                    return decode_message(reply.ok.payload.to_bytes(), parsed.kind)
+        sources = self.sources
+        for reply in self.session.get(self.key(frame, team), timeout=timeout,
+                                      consolidation=_ALL_REPLIES):
+            if reply.ok is None:
+                continue
+            parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
+            if not isinstance(parsed, FrameKey) or parsed.kind != frame:
+                continue
+            if not sources.accept(reply_session(reply)):
+                continue
+            try:
+                return decode_message(reply.ok.payload.to_bytes(), parsed.kind, parsed.team)
+            except MessageError:
+                continue
         return None
 
+    def _health_replies(self, name: str, timeout: float) -> Iterator[Health]:
+        """Valid health replies for ``name`` (or ``*``), each under its own gateway's key."""
+        sources = self.sources
+        for reply in self.session.get(keys.health_key(self.prefix, name), timeout=timeout,
+                                      consolidation=_ALL_REPLIES):
+            if reply.ok is None:
+                continue
+            parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
+            if not isinstance(parsed, GatewayKey) or not parsed.health:
+                continue
+            if not sources.accept(reply_session(reply)):
+                continue
+            try:
+                msg = decode_message(reply.ok.payload.to_bytes(), "health", name=parsed.name)
+            except MessageError:
+                continue
+            assert isinstance(msg, Health)
+            yield msg
+
     def gateways(self, timeout: float = 2.0) -> list[str]:
-        """Names of the gateways alive now (from their liveliness tokens)."""
-        names = []
-        for reply in self.session.liveliness().get(keys.token_key(self.prefix),
-                                                   timeout=timeout):
+        """Names of the gateways alive now: a liveliness token and a valid health answer
+        under the same name (a token alone is anyone's to declare). Pinned, only the pinned
+        gateway, and only if its own session answers."""
+        sources = self.sources
+        name = sources.pin or keys.ANY
+        tokens = self.session.liveliness().get(keys.token_key(self.prefix, name),
+                                               timeout=timeout)
+        answered = {h.name for h in self._health_replies(name, timeout)}
+        names = set()
+        for reply in tokens:
             if reply.ok is not None:
                 parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
                 if isinstance(parsed, GatewayKey) and not parsed.health:
-                    names.append(parsed.name)
-        return sorted(set(names))
+                    names.add(parsed.name)
+        return sorted(names & answered)
 
     def health(self, name: str = "*", timeout: float = 2.0) -> Health | None:
-        """The latest health message of a gateway (or of any, with ``*``)."""
-        for reply in self.session.get(keys.health_key(self.prefix, name), timeout=timeout):
-            if reply.ok is not None:
-                msg = decode_message(reply.ok.payload.to_bytes(), "health")
-                assert isinstance(msg, Health)
-                return msg
-        return None
+        """The latest health message of a gateway (or of any, with ``*``); invalid replies
+        are skipped."""
+        return next(self._health_replies(name, timeout), None)
 
     def subscribe_health(self, callback: Callable[[Health], Any] | None = None,
                          name: str = "*", queue_size: int = 64) -> Subscription:
-        """Health messages of one gateway or all, once a second each."""
+        """Health messages of one gateway or all, once a second each; each must be valid and
+        carry the name of the gateway whose key it came under."""
         sub = Subscription(queue_size)
         deliver = callback if callback is not None else sub._push
+        prefix = self.prefix
+        sources = self.sources
 
         def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            parsed = keys.parse_key(prefix, key)
+            if not isinstance(parsed, GatewayKey) or not parsed.health:
+                sub._error(f"not a health key: {key!r}")
+                return
+            if not sources.accept(sample_session(sample)):
+                sub.rejected += 1
+                return
             try:
-                msg = decode_message(sample.payload.to_bytes(), "health")
+                msg = decode_message(sample.payload.to_bytes(), "health", name=parsed.name)
             except MessageError as e:
-                sub.errors += 1
-                sub.last_error = str(e)
+                sub._error(f"{key}: {e}")
                 return
             deliver(msg)  # type: ignore[arg-type]
 
@@ -246,3 +446,12 @@ def client_for_tool(prog: str, args: Any) -> Client:
         reason = "cannot open the Zenoh session: " + " ".join(str(e).split()).split(" at /")[0]
     print(f"{prog}: error: {reason}", file=sys.stderr)
     raise SystemExit(2)
+
+
+def pin_from_args(prog: str, client: Client, args: Any) -> None:
+    """Apply a tool's ``--gateway NAME`` (from ``add_tool_arguments``) to its client: pinned
+    to that gateway's session, with one line on stderr while it has not been heard yet."""
+    name = getattr(args, "gateway", None)
+    if name and not client.pin_gateway(name):
+        print(f"{prog}: gateway {name!r} not heard yet; showing nothing from other sessions",
+              file=sys.stderr)

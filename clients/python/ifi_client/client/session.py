@@ -90,11 +90,22 @@ def _team(text: str) -> int | str:
     return int(text)
 
 
+def _gateway(text: str) -> str:
+    if not text or any(c in "*$?#/ " for c in text) or text.startswith("@"):
+        raise argparse.ArgumentTypeError(f"must be a gateway name (no wildcards or /), not "
+                                         f"{text!r}")
+    return text
+
+
 def add_tool_arguments(parser: argparse.ArgumentParser) -> None:
-    """What every subscribing tool takes: ``--team``, ``--prefix`` and the session options."""
+    """What every subscribing tool takes: ``--team``, ``--prefix``, ``--gateway`` and the
+    session options."""
     parser.add_argument("--team", type=_team, default="*",
                         help="team number (default: every team, one robot at a time)")
     parser.add_argument("--prefix", default="ifi", help="the gateways' key prefix (default ifi)")
+    parser.add_argument("--gateway", type=_gateway, default=None, metavar="NAME",
+                        help="accept only this gateway's Zenoh session (its samples, replies "
+                             "and token); a guard against mistakes, not an attacker")
     add_session_arguments(parser)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import errno
 import gc
 import logging
 import os
@@ -36,7 +37,13 @@ from ifi_client.client.session import (
 )
 from ifi_client.protocol import keys
 from ifi_client.protocol.layout import SourceMode
-from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
+from ifi_client.protocol.messages import (
+    DEFAULT_BATTERY_SCALE,
+    MAX_BATTERY_SCALE,
+    Frame,
+    Health,
+    RawPacket,
+)
 from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
@@ -69,6 +76,14 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(f"speed must be a number or max, not {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"speed must be above 0, not {text}")
+    return value
+
+
+def _battery_scale(text: str) -> float:
+    value = positive_float(text)
+    if value > MAX_BATTERY_SCALE:  # clients refuse such frames as implausible
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_BATTERY_SCALE} V a count, "
+                                         f"not {text}")
     return value
 
 
@@ -112,7 +127,7 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--record", metavar="DIR", help="record the raw stream with receive times")
     p.add_argument("--record-max-mb", type=positive_float, default=64.0, metavar="MB",
                    help="start a new recording file past this size (default 64)")
-    p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
+    p.add_argument("--battery-scale", type=_battery_scale, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default 15.64/256)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     add_session_arguments(p)
@@ -134,6 +149,7 @@ class Gateway:
         self.teams_seen: set[int] = set()
         self._rates: collections.deque[tuple[float, dict[str, int]]] = collections.deque()
         self._ended = False
+        self.recording_error = ""
 
     # -- the reader thread ---------------------------------------------------------------------
 
@@ -143,7 +159,7 @@ class Gateway:
             try:
                 self._step()
                 if self.recorder is not None and time.monotonic() - last_flush >= FLUSH_EVERY_S:
-                    self.recorder.flush()
+                    self._record(None, b"")
                     last_flush = time.monotonic()
                 if self.exit_at_end and self.source.state is SourceState.FINISHED:
                     log.info("replay finished; exiting")
@@ -161,16 +177,45 @@ class Gateway:
             return
         if isinstance(data, Reset):
             if self.recorder is not None:
-                self.recorder.write(t, data)
+                self._record(t, data)
             items = self.decoder.reset()
         elif data:
             self.bytes_read += len(data)
             if self.recorder is not None:
-                self.recorder.write(t, data)
+                self._record(t, data)
             items = self.decoder.receive_data(data, t)
         else:
             return
         self._handle(items)
+
+    # -- recording: a side job that must never stop the live path ---------------------------
+
+    def _record(self, t: int | None, data: bytes | Reset) -> None:
+        """Write one read (or, with ``t`` None, flush). A failure (disk full, permission, the
+        file removed) stops recording with one log line and health's ``recording_error``;
+        reading, decoding and publishing go on."""
+        rec = self.recorder
+        if rec is None:
+            return
+        try:
+            if t is not None:
+                rec.write(t, data)
+            else:
+                if rec.path is not None and not rec.path.exists():
+                    raise FileNotFoundError(errno.ENOENT, "file removed", str(rec.path))
+                rec.flush()
+        except OSError as e:
+            self.recorder = None
+            where = e.filename or rec.path or rec.folder
+            self.recording_error = f"{where}: {e.strerror or e}; recording stopped"
+            log.error("%s", self.recording_error)
+            close_quietly(rec)
+
+    def close_recording(self) -> None:
+        if self.recorder is not None:
+            self._record(None, b"")
+        if self.recorder is not None:
+            close_quietly(self.recorder)
 
     def _handle(self, items: list) -> None:
         for item in items:
@@ -232,6 +277,7 @@ class Gateway:
             undefined_frames=counts["undefined"], reconnects=self.source.reconnects,
             published=self.publisher.published, recording=recording,
             extra={"zenoh_state": self.publisher.state, "zenoh_error": self.publisher.error},
+            recording_error=self.recording_error,
         )
 
     def run_health(self) -> None:
@@ -243,6 +289,20 @@ class Gateway:
                 log.exception("unexpected error publishing health; continuing")
             if self.stop.wait(1.0):
                 return
+
+
+def close_quietly(rec: RecordingWriter) -> None:
+    """Close a recording whose disk may be full: what cannot be written is given up."""
+    fh, rec._fh = rec._fh, None
+    if fh is None:
+        return
+    try:
+        fh.close()
+    except OSError:
+        try:  # the buffered data could not go out; the descriptor must still be released
+            os.close(fh.fileno())
+        except (OSError, ValueError):
+            pass
 
 
 def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
@@ -306,8 +366,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         pass
     reader.join(timeout=1.0)
     health.join(timeout=0.5)
-    if recorder is not None:
-        recorder.close()
+    gw.close_recording()
     source.close()
     publisher.close()
     log.info("stopped")

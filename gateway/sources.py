@@ -72,6 +72,20 @@ def _is_url(name: str) -> bool:
     return "://" in name
 
 
+def _open_keeping_input(port: serial.SerialBase) -> None:
+    """Open without pyserial's input flush: on a replug the bytes already waiting are the
+    packets sent since the device came back (2-10 of them were lost at every reopen), and
+    the decoder, started afresh after a reopen, resyncs on anything stale by itself."""
+    noop = lambda *_: None  # noqa: E731
+    for name in ("_reset_input_buffer", "reset_input_buffer"):  # posix; socket://, rfc2217://
+        setattr(port, name, noop)
+    try:
+        port.open()
+    finally:
+        for name in ("_reset_input_buffer", "reset_input_buffer"):
+            delattr(port, name)
+
+
 class SerialSource(Source):
     """A serial device by path or any pyserial URL (``socket://``, ``rfc2217://``)."""
 
@@ -91,7 +105,7 @@ class SerialSource(Source):
             port = serial.serial_for_url(self.url, baudrate=self.baud, bytesize=8, parity="N",
                                          stopbits=1, timeout=READ_TIMEOUT_S, exclusive=True,
                                          do_not_open=True)
-            port.open()
+            _open_keeping_input(port)
         except (serial.SerialException, OSError, ValueError) as e:
             return self._open_failed(e, first)
         self._port = port

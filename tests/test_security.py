@@ -9,6 +9,10 @@ every message), and a client pinned to the gateway must deliver nothing of its a
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +34,7 @@ from gwutil import (
     wait_for,
 )
 
-from ifi_client.client.client import CONFLICT_WINDOW_S, PIN_SILENT_S, Sources
+from ifi_client.client.client import CONFLICT_WINDOW_S, PIN_SILENT_S, Client, Sources
 from ifi_client.protocol.messages import (
     MSGPACK_ENCODING,
     Frame,
@@ -278,3 +282,189 @@ def test_raw_and_health_lies_are_dropped(router, gateway) -> None:
                  what="the lies counted")
         assert all(r.seq < FORGED_SEQ for r in raws.raws())
         assert all(isinstance(m, Health) and m.name == "test-gw" for m in healths.items)
+
+
+def test_health_from_an_older_gateway_without_recording_error_decodes() -> None:
+    h = dict(load_vectors("health")[0]["message"])
+    del h["recording_error"]
+    msg = decode_message(msgpack.packb(h, use_bin_type=True), "health")
+    assert isinstance(msg, Health) and msg.recording_error == ""
+
+
+# -- the secure profile: deploy/make-certs, mutual TLS, user/password, the ACL -----------------
+
+ROOT = Path(__file__).resolve().parent.parent
+MAKE_CERTS = ROOT / "deploy" / "make-certs"
+
+
+def make_profile(out: Path, *laptops: str) -> Path:
+    p = subprocess.run([sys.executable, str(MAKE_CERTS), str(out), "--gateway", "test-gw",
+                        "--host", "127.0.0.1", *(a for n in laptops for a in ("--laptop", n))],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def profile(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One deployment (laptops pit1, and insider, a laptop of the pit that holds valid
+    credentials but tries to speak for the gateway), and a second, foreign one."""
+    base = tmp_path_factory.mktemp("deploy")
+    make_profile(base / "ours", "pit1", "insider")
+    make_profile(base / "foreign", "pit1")
+    return base
+
+
+@pytest.fixture
+def secure_gateway(tmp_path: Path, profile: Path) -> Iterator[tuple[str, GatewayProc]]:
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    gw = GatewayProc(["--simulate", "--name", "test-gw", "--zenoh-config",
+                      str(profile / "ours" / "gateway" / "gateway.json5"), "--listen", endpoint],
+                     tmp_path / "gateway.log")
+    try:
+        wait_for(lambda: "gateway test-gw" in gw.text(), timeout=15, what="gateway start")
+        yield endpoint, gw
+    finally:
+        gw.stop()
+
+
+def laptop_config(profile: Path, name: str, endpoint: str, deployment: str = "ours",
+                  **changes: str) -> zenoh.Config:
+    c = zenoh.Config.from_file(str(profile / deployment / "laptops" / f"{name}.json5"))
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    for key, value in changes.items():
+        c.insert_json5(key.replace("__", "/"), value)
+    return c
+
+
+def laptop(profile: Path, name: str, endpoint: str) -> Client:
+    config = profile / "ours" / "laptops" / f"{name}.json5"
+    deadline = time.monotonic() + 15
+    while True:
+        try:
+            return Client(config_file=str(config), connect=[endpoint])
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+@pytest.mark.e2e
+def test_profile_carries_legitimate_telemetry(profile, secure_gateway) -> None:
+    endpoint, _ = secure_gateway
+    with laptop(profile, "pit1", endpoint) as c:
+        got = Collector()
+        c.subscribe("status", team=1234, callback=got)
+        wait_for(lambda: len(got) >= 10, timeout=15, what="status through TLS and the ACL")
+        assert c.gateways() == ["test-gw"]
+        h = c.health("test-gw")
+        assert h is not None and h.source_state == "open"
+        assert isinstance(c.latest("status", 1234), StatusFrame)
+
+
+@pytest.mark.e2e
+def test_profile_denies_an_insider_speaking_for_the_gateway(profile, secure_gateway) -> None:
+    endpoint, _ = secure_gateway
+    fake = forged_status()
+    with laptop(profile, "pit1", endpoint) as c, \
+            zenoh.open(laptop_config(profile, "insider", endpoint,
+                                     timestamping__enabled="true")) as evil:
+        got = Collector()
+        c.subscribe("status", team=1234, callback=got, history=False)
+        wait_for(lambda: len(got) >= 3, timeout=15, what="genuine status")
+        # Each attack of the table, with a valid laptop credential: put, an AdvancedPublisher
+        # cache, a queryable's replies, liveliness tokens.
+        for _ in range(20):
+            evil.put("ifi/1234/status", fake.to_msgpack(), encoding=MSGPACK_ENCODING)
+        cache = zenoh.ext.declare_advanced_publisher(
+            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
+            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
+        cache.put(fake.to_msgpack())
+        queryable = evil.declare_queryable(
+            "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
+                                        encoding=MSGPACK_ENCODING))
+        tokens = [evil.liveliness().declare_token(k)
+                  for k in ("ifi/gateway/evil", "ifi/gateway/evil/health")]
+        n = len(got)
+        wait_for(lambda: len(got) >= n + 20, timeout=15, what="20 more genuine frames")
+        assert got.frames() and all(genuine(f) for f in got.frames())
+        for _ in range(10):  # late joiners: history from the gateway's cache only
+            late = Collector()
+            s = c.subscribe("status", team=1234, callback=late)
+            wait_for(lambda late=late: len(late) >= 2, timeout=10, what="late joiner")
+            assert all(genuine(f) for f in late.frames())
+            s.close()
+        answers = [c.latest("status", 1234, timeout=1.0) for _ in range(20)]
+        assert all(isinstance(a, StatusFrame) and genuine(a) for a in answers)
+        listed = {str(r.ok.key_expr) for r in c.session.liveliness().get("ifi/gateway/**",
+                                                                           timeout=1.0)
+                  if r.ok is not None}
+        assert listed == {"ifi/gateway/test-gw"}, listed
+        for t in tokens:
+            t.undeclare()
+        queryable.undeclare()
+        cache.undeclare()
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("case", ["no-password", "wrong-password", "no-certificate",
+                                  "foreign-certificate", "plain-tcp"])
+def test_profile_refuses_sessions_without_credentials(profile, secure_gateway, case) -> None:
+    endpoint, _ = secure_gateway
+    with laptop(profile, "pit1", endpoint):  # the gateway accepts its own laptops meanwhile
+        pass
+    if case == "no-password":
+        config = laptop_config(profile, "pit1", endpoint, transport__auth__usrpwd__user="null",
+                               transport__auth__usrpwd__password="null")
+    elif case == "wrong-password":
+        config = laptop_config(profile, "pit1", endpoint,
+                               transport__auth__usrpwd__password='"guess"')
+    elif case == "no-certificate":
+        config = laptop_config(profile, "pit1", endpoint,
+                               transport__link__tls__connect_certificate_base64="null",
+                               transport__link__tls__connect_private_key_base64="null",
+                               transport__link__tls__enable_mtls="false")
+    elif case == "foreign-certificate":  # signed by another deployment's CA
+        config = laptop_config(profile, "pit1", endpoint, deployment="foreign")
+        ours = laptop_config(profile, "pit1", endpoint)
+        config.insert_json5("transport/link/tls/root_ca_certificate_base64",
+                            ours.get_json("transport/link/tls/root_ca_certificate_base64"))
+        config.insert_json5("transport/auth/usrpwd/password",
+                            ours.get_json("transport/auth/usrpwd/password"))
+    else:
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([endpoint.replace("tls/", "tcp/")]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(config).close()
+
+
+@pytest.mark.e2e
+def test_rust_client_through_the_profile(profile, secure_gateway) -> None:
+    endpoint, _ = secure_gateway
+    cargo = shutil.which("cargo")
+    assert cargo, "cargo is needed (install Rust with rustup)"
+    crate = ROOT / "clients" / "rust"
+    p = subprocess.run([cargo, "build", "--quiet", "--example", "secure_watch", "--features",
+                        "tls,usrpwd"], cwd=crate, capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr[-3000:]
+    target = Path(os.environ.get("CARGO_TARGET_DIR", crate / "target"))
+    exe = target / "debug" / "examples" / "secure_watch"
+    config = profile / "ours" / "laptops" / "pit1.json5"
+    with laptop(profile, "pit1", endpoint) as c:  # the gateway is up and answering
+        wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None, timeout=15,
+                 what="status")
+    run = [str(exe), "--zenoh-config", str(config), "--connect", endpoint]
+    p = subprocess.run([*run, "--latest", "status", "--team", "1234"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    msg = json.loads(p.stdout.splitlines()[0])
+    assert msg["frame"] == "status" and msg["team"] == 1234
+    p = subprocess.run([*run, "--gateways"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and json.loads(p.stdout) == ["test-gw"], (p.stdout, p.stderr)
+    p = subprocess.run([*run, "--frames", "status", "--count", "5", "--team", "1234"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert [json.loads(ln)["frame"] for ln in p.stdout.splitlines()] == ["status"] * 5

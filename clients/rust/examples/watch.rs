@@ -82,7 +82,7 @@ fn parse() -> Result<Args, String> {
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> ExitCode {
+pub async fn main() -> ExitCode {
     let args = match parse() {
         Ok(a) => a,
         Err(e) => {

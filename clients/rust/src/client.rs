@@ -184,9 +184,24 @@ fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
     }
 }
 
-/// The kind a key carries: the last chunk of `<prefix>/<team>/<kind>`.
-fn kind_of(key: &str) -> Option<Kind> {
-    Kind::parse(key.rsplit('/').next()?)
+/// What a concrete telemetry key names: `<prefix>/<team>/<kind>`, the team strict decimal
+/// 0-4095 as the gateway writes it.
+fn parse_frame_key(prefix: &str, key: &str) -> Option<(u16, Kind)> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix('/')?;
+    let (team, kind) = rest.split_once('/')?;
+    let kind = Kind::parse(kind).filter(|k| *k != Kind::Health)?;
+    let strict = !team.is_empty()
+        && team.bytes().all(|b| b.is_ascii_digit())
+        && (team == "0" || !team.starts_with('0'));
+    let team: u16 = team.parse().ok().filter(|t| strict && *t <= 4095)?;
+    Some((team, kind))
+}
+
+/// The gateway name in `<prefix>/gateway/<name>/health`.
+fn parse_health_key<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix("/gateway/")?;
+    let name = rest.strip_suffix("/health")?;
+    (!name.is_empty() && !name.contains('/')).then_some(name)
 }
 
 impl Client {
@@ -270,14 +285,19 @@ impl Client {
         F: Fn(Message) + Send + Sync + 'static,
     {
         let key = self.key(topic, team);
+        let prefix = self.prefix.clone();
         let on_sample = move |sample: Sample| {
-            let Some(kind) = kind_of(sample.key_expr().as_str()) else {
+            // Checked as if the network lied: the payload must be what the gateway would
+            // have sent under this very key; anything else is counted, never delivered.
+            let Some((team, kind)) = parse_frame_key(&prefix, sample.key_expr().as_str()) else {
+                stats.errors.fetch_add(1, Ordering::Relaxed);
                 return;
             };
             if topic == Topic::AnyFrame && !matches!(kind, Kind::Frame(_)) {
                 return;
             }
-            match Message::from_msgpack(&sample.payload().to_bytes(), kind) {
+            let payload = sample.payload().to_bytes();
+            match Message::from_msgpack_for_key(&payload, kind, Some(team), None) {
                 Ok(msg) => deliver(msg),
                 Err(_) => {
                     stats.errors.fetch_add(1, Ordering::Relaxed);
@@ -305,38 +325,76 @@ impl Client {
         }
     }
 
-    /// The current value of a frame kind for a team, by query.
+    /// The current value of a frame kind for a team, by query. Replies that are not what
+    /// the gateway would have sent under that key are skipped: the first valid one wins.
     pub async fn latest(&self, kind: FrameKind, team: u16) -> Result<Option<Message>, Error> {
         let key = format!("{}/{}/{}", self.prefix, team, kind.as_str());
-        self.query_one(&key, Kind::Frame(kind)).await
+        Ok(self
+            .query(&key, Kind::Frame(kind))
+            .await?
+            .into_iter()
+            .next())
     }
 
-    /// The latest health message of a gateway (`"*"` for any).
+    /// The latest health message of a gateway (`"*"` for any); invalid replies are skipped.
     pub async fn health(&self, name: &str) -> Result<Option<Health>, Error> {
         let key = format!("{}/gateway/{}/health", self.prefix, name);
-        Ok(match self.query_one(&key, Kind::Health).await? {
-            Some(Message::Health(h)) => Some(*h),
-            _ => None,
-        })
+        Ok(self.healths(&key).await?.into_iter().next())
     }
 
-    async fn query_one(&self, key: &str, kind: Kind) -> Result<Option<Message>, Error> {
+    async fn healths(&self, key: &str) -> Result<Vec<Health>, Error> {
+        Ok(self
+            .query(key, Kind::Health)
+            .await?
+            .into_iter()
+            .filter_map(|m| match m {
+                Message::Health(h) => Some(*h),
+                _ => None,
+            })
+            .collect())
+    }
+
+    /// Every valid reply, each checked against the key it came under. Zenoh's default
+    /// consolidation keeps one reply per key, so any session's answer could hide the
+    /// gateway's: take them all.
+    async fn query(&self, key: &str, kind: Kind) -> Result<Vec<Message>, Error> {
         let replies = self
             .session
             .get(key)
+            .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(zerr("get"))?;
+        let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                return Message::from_msgpack(&sample.payload().to_bytes(), kind).map(Some);
-            }
+            let Ok(sample) = reply.result() else { continue };
+            let key = sample.key_expr().as_str();
+            let payload = sample.payload().to_bytes();
+            let msg = if kind == Kind::Health {
+                parse_health_key(&self.prefix, key).and_then(|name| {
+                    Message::from_msgpack_for_key(&payload, kind, None, Some(name)).ok()
+                })
+            } else {
+                parse_frame_key(&self.prefix, key)
+                    .filter(|(_, k)| *k == kind)
+                    .and_then(|(team, _)| {
+                        Message::from_msgpack_for_key(&payload, kind, Some(team), None).ok()
+                    })
+            };
+            out.extend(msg);
         }
-        Ok(None)
+        Ok(out)
     }
 
-    /// Names of the gateways alive now (from their liveliness tokens).
+    /// Names of the gateways alive now: a liveliness token and a valid health answer under
+    /// the same name (a token alone is anyone's to declare).
     pub async fn gateways(&self) -> Result<Vec<String>, Error> {
+        let answered: Vec<String> = self
+            .healths(&format!("{}/gateway/*/health", self.prefix))
+            .await?
+            .into_iter()
+            .map(|h| h.name)
+            .collect();
         let base = format!("{}/gateway/", self.prefix);
         let replies = self
             .session
@@ -353,6 +411,7 @@ impl Client {
                 }
             }
         }
+        names.retain(|n| answered.contains(n));
         names.sort();
         names.dedup();
         Ok(names)

@@ -101,7 +101,10 @@ impl std::fmt::Display for Error {
                 "{what}: field {field} disagrees with raw: {found}, raw says {raw_says}"
             ),
             Error::TooLarge { what, len, max } => {
-                write!(f, "{what}: payload of {len} bytes, over the {max}-byte bound")
+                write!(
+                    f,
+                    "{what}: payload of {len} bytes, over the {max}-byte bound"
+                )
             }
             Error::KeyMismatch {
                 what,

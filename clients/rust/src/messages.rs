@@ -418,13 +418,12 @@ impl Frame {
             rx_time_ns: for_each_frame!(self, f => f.rx_time_ns),
             battery_scale: scale,
         };
-        let mut want = crate::decode::decode_packet(raw, source, opts).map_err(|e| {
-            Error::Invalid {
+        let mut want =
+            crate::decode::decode_packet(raw, source, opts).map_err(|e| Error::Invalid {
                 what,
                 field: "raw",
                 value: e.to_string(),
-            }
-        })?;
+            })?;
         if want.kind() != kind {
             return Err(Error::DisagreesWithRaw {
                 what,
@@ -512,7 +511,11 @@ impl Frame {
 pub fn battery_scale(s: &StatusFrame) -> Result<f64, Error> {
     let mut scale = 0.0f64;
     for (raw, volts, field) in [
-        (s.main_battery_raw, s.main_battery_volts, "main_battery_volts"),
+        (
+            s.main_battery_raw,
+            s.main_battery_volts,
+            "main_battery_volts",
+        ),
         (
             s.backup_battery_raw,
             s.backup_battery_volts,
@@ -540,7 +543,9 @@ pub fn battery_scale(s: &StatusFrame) -> Result<f64, Error> {
             )));
         }
         if scale != 0.0 && (k - scale).abs() > 1e-9 * k.max(scale) {
-            return Err(bad("main and backup battery volts use different scales".into()));
+            return Err(bad(
+                "main and backup battery volts use different scales".into()
+            ));
         }
         if scale == 0.0 {
             scale = k;

@@ -259,3 +259,16 @@ fn packet_errors_carry_the_value() {
     let f = decode_packet(&p, Source::Oi, DecodeOptions::default()).unwrap();
     assert!(matches!(f, Frame::Oi(_)));
 }
+
+#[test]
+fn health_from_a_gateway_without_recording_error_still_decodes() {
+    let case = &cases("health")[0];
+    let mut v: serde_json::Map<String, Value> =
+        serde_json::from_value(case["message"].clone()).unwrap();
+    assert!(v.remove("recording_error").is_some());
+    let older = rmp_serde::to_vec_named(&v).unwrap();
+    match Message::from_msgpack(&older, Kind::Health).unwrap() {
+        Message::Health(h) => assert_eq!(h.recording_error, ""),
+        other => panic!("not health: {other:?}"),
+    }
+}

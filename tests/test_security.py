@@ -468,3 +468,31 @@ def test_rust_client_through_the_profile(profile, secure_gateway) -> None:
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert [json.loads(ln)["frame"] for ln in p.stdout.splitlines()] == ["status"] * 5
+
+
+@pytest.mark.e2e
+def test_profile_holds_against_an_insider_in_peer_mode(profile, secure_gateway) -> None:
+    """Peer mode bypassed the ACL when peers met each other directly; in the profile every
+    laptop is a client of the gateway, so a peer-mode insider still only reaches the router."""
+    endpoint, _ = secure_gateway
+    fake = forged_status()
+    with laptop(profile, "pit1", endpoint) as c, \
+            zenoh.open(laptop_config(profile, "insider", endpoint, mode='"peer"',
+                                     timestamping__enabled="true")) as evil:
+        got = Collector()
+        c.subscribe("status", team=1234, callback=got, history=False)
+        wait_for(lambda: len(got) >= 3, timeout=15, what="genuine status")
+        heard: list[Any] = []  # the insider is connected: it reads, as laptops may
+        evil.declare_subscriber("ifi/1234/status", heard.append)
+        wait_for(lambda: heard, timeout=15, what="the peer-mode insider connected")
+        token = evil.liveliness().declare_token("ifi/gateway/evil")
+        for _ in range(20):
+            evil.put("ifi/1234/status", fake.to_msgpack(), encoding=MSGPACK_ENCODING)
+        n = len(got)
+        wait_for(lambda: len(got) >= n + 20, timeout=15, what="20 more genuine frames")
+        assert all(genuine(f) for f in got.frames())
+        listed = {str(r.ok.key_expr) for r in c.session.liveliness().get("ifi/gateway/**",
+                                                                           timeout=1.0)
+                  if r.ok is not None}
+        assert listed == {"ifi/gateway/test-gw"}, listed
+        token.undeclare()

@@ -183,6 +183,24 @@ def test_lies_on_the_status_key_are_dropped_and_counted(router, gateway) -> None
 
 
 @pytest.mark.e2e
+def test_history_ignores_invalid_cached_samples(router, gateway) -> None:
+    lie = {**forged_status().to_dict(), "main_battery_raw": 183}  # 0.0 V beside 183 counts
+    with attacker(router) as evil:
+        cache = zenoh.ext.declare_advanced_publisher(
+            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
+            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
+        cache.put(msgpack.packb(lie, use_bin_type=True))
+        for _ in range(10):  # ten late joiners, each handed the attacker's cached lie
+            with client(router) as c:
+                got = Collector()
+                sub = c.subscribe("status", team=1234, callback=got)
+                wait_for(lambda s=sub: s.errors >= 1, timeout=10, what="the cached lie counted")
+                wait_for(lambda g=got: len(g) >= 2, timeout=10, what="genuine status")
+                assert all(genuine(f) for f in got.frames())
+        cache.undeclare()
+
+
+@pytest.mark.e2e
 def test_pinned_client_ignores_another_sessions_cache_replies_and_puts(router, gateway) -> None:
     fake = forged_status()
     with attacker(router) as evil:

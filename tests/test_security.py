@@ -514,3 +514,47 @@ def test_profile_holds_against_an_insider_in_peer_mode(profile, secure_gateway) 
                   if r.ok is not None}
         assert listed == {"ifi/gateway/test-gw"}, listed
         token.undeclare()
+
+
+@pytest.mark.e2e
+def test_rust_client_pinned_ignores_another_session(router, gateway) -> None:
+    cargo = shutil.which("cargo")
+    assert cargo, "cargo is needed (install Rust with rustup)"
+    crate = ROOT / "clients" / "rust"
+    p = subprocess.run([cargo, "build", "--quiet", "--examples"], cwd=crate,
+                       capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr[-3000:]
+    target = Path(os.environ.get("CARGO_TARGET_DIR", crate / "target"))
+    run = [str(target / "debug" / "examples" / "watch"), "--mode", "client", "--connect",
+           ep(router), "--no-multicast"]
+    fake = forged_status()
+    with attacker(router) as evil, client(router) as c:
+        wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None, timeout=15,
+                 what="status")
+        cache = zenoh.ext.declare_advanced_publisher(
+            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
+            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
+        cache.put(fake.to_msgpack())
+        queryable = evil.declare_queryable(
+            "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
+                                        encoding=MSGPACK_ENCODING))
+        token = evil.liveliness().declare_token("ifi/gateway/evil")
+        for _ in range(5):
+            p = subprocess.run([*run, "--gateway", "test-gw", "--latest", "status", "--team",
+                                "1234"], capture_output=True, text=True, timeout=60)
+            assert p.returncode == 0, p.stderr
+            assert json.loads(p.stdout)["seq"] < FORGED_SEQ
+        p = subprocess.run([*run, "--gateway", "test-gw", "--frames", "status", "--count", "5",
+                            "--team", "1234"], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        assert all(json.loads(ln)["seq"] < FORGED_SEQ for ln in p.stdout.splitlines())
+        # Unpinned, the history from the attacker's cache gets through (it is
+        # self-consistent), which is what the pin is for.
+        p = subprocess.run([*run, "--frames", "status", "--count", "5", "--team", "1234"],
+                           capture_output=True, text=True, timeout=60)
+        assert any(json.loads(ln)["seq"] >= FORGED_SEQ for ln in p.stdout.splitlines())
+        p = subprocess.run([*run, "--gateways"], capture_output=True, text=True, timeout=60)
+        assert json.loads(p.stdout) == ["test-gw"], p.stdout
+        token.undeclare()
+        queryable.undeclare()
+        cache.undeclare()

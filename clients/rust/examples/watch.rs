@@ -3,6 +3,7 @@
 //!     cargo run --example watch -- --connect tcp/127.0.0.1:7447 [--team N]
 //!         [--frames oi|legacy|extended|status|raw|*] [--count N] [--mode client|peer]
 //!         [--listen EP] [--no-multicast] [--zenoh-config FILE] [--prefix P] [--no-history]
+//!         [--gateway NAME]   (accept only that gateway's Zenoh session)
 //!
 //! One-shot queries instead of a subscription, each printing one JSON line:
 //!     --gateways                  the names of the gateways alive now
@@ -48,6 +49,7 @@ fn parse() -> Result<Args, String> {
             "--no-multicast" => a.opts.multicast = Some(false),
             "--zenoh-config" => a.opts.config_file = Some(value("--zenoh-config")?.into()),
             "--prefix" => a.opts.prefix = Some(value("--prefix")?),
+            "--gateway" => a.opts.gateway = Some(value("--gateway")?),
             "--no-history" => a.history = false,
             "--team" => {
                 let v = value("--team")?;

@@ -8,8 +8,8 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use tokio::sync::mpsc;
 use zenoh::sample::Sample;
@@ -34,6 +34,10 @@ pub struct ClientOptions {
     pub config_file: Option<PathBuf>,
     /// The gateways' `--prefix` (default "ifi").
     pub prefix: Option<String>,
+    /// Pin to one gateway: accept only what that gateway's Zenoh session sends (see
+    /// [`Client::rejected`]). Session ids are not signatures: this guards against mistakes
+    /// and a second gateway, not an attacker.
+    pub gateway: Option<String>,
 }
 
 impl ClientOptions {
@@ -171,10 +175,63 @@ impl Subscription {
     }
 }
 
+/// A pinned gateway's session that sent no health this long may be replaced (a restart).
+const PIN_SILENT: Duration = Duration::from_secs(3);
+
+/// The pin to one gateway: its session id, learned from the first valid health heard under
+/// its name (the id in the sample's timestamp; the gateway stamps its own samples), replaced
+/// only once its liveliness token is gone or it has been silent `PIN_SILENT`.
+struct Pin {
+    name: String,
+    session: Mutex<Option<(String, Instant)>>,
+    rejected: AtomicU64,
+}
+
+impl Pin {
+    fn learn(&self, id: Option<String>) -> bool {
+        let Some(id) = id else { return false };
+        let mut s = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let take = match &*s {
+            None => true,
+            Some((known, heard)) => *known == id || heard.elapsed() > PIN_SILENT,
+        };
+        if take {
+            *s = Some((id, Instant::now()));
+        } else {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+        }
+        take
+    }
+
+    fn forget(&self) {
+        *self.session.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
+
+    fn accept(&self, id: Option<String>) -> bool {
+        let s = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let ok = matches!((&*s, id), (Some((known, _)), Some(id)) if *known == id);
+        if !ok {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+        }
+        ok
+    }
+}
+
+fn sample_session(sample: &Sample) -> Option<String> {
+    sample.timestamp().map(|t| t.get_id().to_string())
+}
+
+/// Whether a sample or reply from session `id` gets through the pin (always, unpinned).
+fn pinned_accept(pin: &Option<Arc<Pin>>, id: Option<String>) -> bool {
+    pin.as_ref().is_none_or(|p| p.accept(id))
+}
+
 /// A Zenoh session to ifi-gateways.
 pub struct Client {
     session: zenoh::Session,
     prefix: String,
+    pin: Option<Arc<Pin>>,
+    _pin_handles: Vec<Handle>,
 }
 
 fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
@@ -206,14 +263,70 @@ fn parse_health_key<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
 
 impl Client {
     /// Open a session. A client whose router is down fails at once; retry if you need to.
+    /// With `opts.gateway`, waits up to 2 s to hear that gateway (nothing is delivered
+    /// before it is heard).
     pub async fn open(opts: ClientOptions) -> Result<Client, Error> {
         let config = opts.to_config()?;
         let session = zenoh::open(config).await.map_err(zerr("open"))?;
         let prefix = opts.prefix.unwrap_or_else(|| "ifi".into());
-        Ok(Client {
+        let mut client = Client {
             session,
             prefix: prefix.trim_matches('/').to_string(),
-        })
+            pin: None,
+            _pin_handles: Vec::new(),
+        };
+        if let Some(name) = opts.gateway {
+            client.pin_gateway(name).await?;
+        }
+        Ok(client)
+    }
+
+    async fn pin_gateway(&mut self, name: String) -> Result<(), Error> {
+        let pin = Arc::new(Pin {
+            name,
+            session: Mutex::new(None),
+            rejected: AtomicU64::new(0),
+        });
+        let heard = Arc::new(tokio::sync::Notify::new());
+        let (p, h) = (pin.clone(), heard.clone());
+        let health = self
+            .session
+            .declare_subscriber(format!("{}/gateway/{}/health", self.prefix, pin.name))
+            .history(HistoryConfig::default().detect_late_publishers())
+            .callback(move |sample: Sample| {
+                let payload = sample.payload().to_bytes();
+                let ok = Message::from_msgpack_for_key(&payload, Kind::Health, None, Some(&p.name))
+                    .is_ok();
+                if ok && p.learn(sample_session(&sample)) {
+                    h.notify_one();
+                }
+            })
+            .await
+            .map_err(zerr("subscribe"))?;
+        let p = pin.clone();
+        let token = self
+            .session
+            .liveliness()
+            .declare_subscriber(format!("{}/gateway/{}", self.prefix, pin.name))
+            .callback(move |sample: Sample| {
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    p.forget();
+                }
+            })
+            .await
+            .map_err(zerr("liveliness subscribe"))?;
+        self._pin_handles = vec![Handle::Advanced(health), Handle::Plain(token)];
+        self.pin = Some(pin);
+        let _ = tokio::time::timeout(Duration::from_secs(2), heard.notified()).await;
+        Ok(())
+    }
+
+    /// Samples and replies refused because they did not come from the pinned gateway's
+    /// session (0 unpinned).
+    pub fn rejected(&self) -> u64 {
+        self.pin
+            .as_ref()
+            .map_or(0, |p| p.rejected.load(Ordering::Relaxed))
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -286,6 +399,7 @@ impl Client {
     {
         let key = self.key(topic, team);
         let prefix = self.prefix.clone();
+        let pin = self.pin.clone();
         let on_sample = move |sample: Sample| {
             // Checked as if the network lied: the payload must be what the gateway would
             // have sent under this very key; anything else is counted, never delivered.
@@ -294,6 +408,9 @@ impl Client {
                 return;
             };
             if topic == Topic::AnyFrame && !matches!(kind, Kind::Frame(_)) {
+                return;
+            }
+            if !pinned_accept(&pin, sample_session(&sample)) {
                 return;
             }
             let payload = sample.payload().to_bytes();
@@ -367,7 +484,11 @@ impl Client {
             .map_err(zerr("get"))?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
+            let replier = reply.replier_id().map(|id| id.zid().to_string());
             let Ok(sample) = reply.result() else { continue };
+            if !pinned_accept(&self.pin, replier) {
+                continue;
+            }
             let key = sample.key_expr().as_str();
             let payload = sample.payload().to_bytes();
             let msg = if kind == Kind::Health {
@@ -389,8 +510,9 @@ impl Client {
     /// Names of the gateways alive now: a liveliness token and a valid health answer under
     /// the same name (a token alone is anyone's to declare).
     pub async fn gateways(&self) -> Result<Vec<String>, Error> {
+        let name = self.pin.as_ref().map_or("*", |p| p.name.as_str());
         let answered: Vec<String> = self
-            .healths(&format!("{}/gateway/*/health", self.prefix))
+            .healths(&format!("{}/gateway/{name}/health", self.prefix))
             .await?
             .into_iter()
             .map(|h| h.name)
@@ -399,7 +521,7 @@ impl Client {
         let replies = self
             .session
             .liveliness()
-            .get(format!("{base}*"))
+            .get(format!("{base}{name}"))
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(zerr("liveliness get"))?;

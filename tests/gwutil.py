@@ -6,14 +6,11 @@ picked free at run time. Every wait is bounded.
 
 from __future__ import annotations
 
-import array
-import fcntl
 import os
 import signal
 import socket
 import subprocess
 import sys
-import termios
 import threading
 import time
 import tty
@@ -101,12 +98,6 @@ class Pty:
             delay = t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-
-    def unread(self) -> int:
-        """Bytes written that the reader of the other end has not read yet."""
-        buf = array.array("i", [0])
-        fcntl.ioctl(self.master, termios.TIOCOUTQ, buf)
-        return buf[0]
 
     def unplug(self) -> None:
         os.close(self.master)

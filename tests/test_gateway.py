@@ -360,13 +360,15 @@ def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs) -> 
 def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, sig) -> None:
     rec = tmp_path / "rec"
     pty = Pty()
+    port = free_port()
     gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
-                                           port=free_port()))
+                                           port=port))
     wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
     data = SIM.stream(100)
     pty.write(data)
-    wait_for(lambda: rec.exists() and any(rec.iterdir()), what="recording file")
-    wait_for(lambda: pty.unread() == 0, what="the gateway to read every byte")
+    with client(port) as c:  # health counts what the reader has taken (and recorded)
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.bytes_read == len(data), what="the gateway to read every byte")
     gw.signal(sig)
     assert gw.wait(timeout=2.0) == 0  # the promise: clean shutdown within 2 s
     assert b"".join(d for _, d in read_chunks(rec)) == data

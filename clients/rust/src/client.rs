@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tokio::sync::Notify;
 use zenoh::sample::Sample;
@@ -37,6 +37,10 @@ pub struct ClientOptions {
     pub config_file: Option<PathBuf>,
     /// The gateways' `--prefix` (default "ifi").
     pub prefix: Option<String>,
+    /// Pin to one gateway: accept only what that gateway's Zenoh session sends (see
+    /// [`Client::rejected`]). Session ids are not signatures: this guards against mistakes
+    /// and a second gateway, not an attacker.
+    pub gateway: Option<String>,
 }
 
 impl ClientOptions {
@@ -227,10 +231,63 @@ impl Subscription {
     }
 }
 
+/// A pinned gateway's session that sent no health this long may be replaced (a restart).
+const PIN_SILENT: Duration = Duration::from_secs(3);
+
+/// The pin to one gateway: its session id, learned from the first valid health heard under
+/// its name (the id in the sample's timestamp; the gateway stamps its own samples), replaced
+/// only once its liveliness token is gone or it has been silent `PIN_SILENT`.
+struct Pin {
+    name: String,
+    session: Mutex<Option<(String, Instant)>>,
+    rejected: AtomicU64,
+}
+
+impl Pin {
+    fn learn(&self, id: Option<String>) -> bool {
+        let Some(id) = id else { return false };
+        let mut s = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let take = match &*s {
+            None => true,
+            Some((known, heard)) => *known == id || heard.elapsed() > PIN_SILENT,
+        };
+        if take {
+            *s = Some((id, Instant::now()));
+        } else {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+        }
+        take
+    }
+
+    fn forget(&self) {
+        *self.session.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
+
+    fn accept(&self, id: Option<String>) -> bool {
+        let s = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let ok = matches!((&*s, id), (Some((known, _)), Some(id)) if *known == id);
+        if !ok {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+        }
+        ok
+    }
+}
+
+fn sample_session(sample: &Sample) -> Option<String> {
+    sample.timestamp().map(|t| t.get_id().to_string())
+}
+
+/// Whether a sample or reply from session `id` gets through the pin (always, unpinned).
+fn pinned_accept(pin: &Option<Arc<Pin>>, id: Option<String>) -> bool {
+    pin.as_ref().is_none_or(|p| p.accept(id))
+}
+
 /// A Zenoh session to ifi-gateways.
 pub struct Client {
     session: zenoh::Session,
     prefix: String,
+    pin: Option<Arc<Pin>>,
+    _pin_handles: Vec<Handle>,
 }
 
 fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
@@ -240,16 +297,88 @@ fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
     }
 }
 
+/// What a concrete telemetry key names: `(team, kind)` of `<prefix>/<team>/<kind>`.
+fn parse_frame_key(prefix: &str, key: &str) -> Option<(u16, Kind)> {
+    match keys::parse_key(prefix, key)? {
+        ParsedKey::Frame { team, kind } => Some((team, kind)),
+        ParsedKey::Gateway { .. } => None,
+    }
+}
+
+/// The gateway name in `<prefix>/gateway/<name>/health`.
+fn parse_health_key(prefix: &str, key: &str) -> Option<String> {
+    match keys::parse_key(prefix, key)? {
+        ParsedKey::Gateway { name, health: true } => Some(name),
+        _ => None,
+    }
+}
+
 impl Client {
     /// Open a session. A client whose router is down fails at once; retry if you need to.
+    /// With `opts.gateway`, waits up to 2 s to hear that gateway (nothing is delivered
+    /// before it is heard).
     pub async fn open(opts: ClientOptions) -> Result<Client, Error> {
         let config = opts.to_config()?;
         let session = zenoh::open(config).await.map_err(zerr("open"))?;
         let prefix = opts.prefix.unwrap_or_else(|| keys::DEFAULT_PREFIX.into());
-        Ok(Client {
+        let mut client = Client {
             session,
             prefix: prefix.trim_matches('/').to_string(),
-        })
+            pin: None,
+            _pin_handles: Vec::new(),
+        };
+        if let Some(name) = opts.gateway {
+            client.pin_gateway(name).await?;
+        }
+        Ok(client)
+    }
+
+    async fn pin_gateway(&mut self, name: String) -> Result<(), Error> {
+        let pin = Arc::new(Pin {
+            name,
+            session: Mutex::new(None),
+            rejected: AtomicU64::new(0),
+        });
+        let heard = Arc::new(tokio::sync::Notify::new());
+        let (p, h) = (pin.clone(), heard.clone());
+        let health = self
+            .session
+            .declare_subscriber(keys::health_key(&self.prefix, &pin.name))
+            .history(HistoryConfig::default().detect_late_publishers())
+            .callback(move |sample: Sample| {
+                let payload = sample.payload().to_bytes();
+                let ok = Message::from_msgpack_for_key(&payload, Kind::Health, None, Some(&p.name))
+                    .is_ok();
+                if ok && p.learn(sample_session(&sample)) {
+                    h.notify_one();
+                }
+            })
+            .await
+            .map_err(zerr("subscribe"))?;
+        let p = pin.clone();
+        let token = self
+            .session
+            .liveliness()
+            .declare_subscriber(keys::token_key(&self.prefix, &pin.name))
+            .callback(move |sample: Sample| {
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    p.forget();
+                }
+            })
+            .await
+            .map_err(zerr("liveliness subscribe"))?;
+        self._pin_handles = vec![Handle::Advanced(health), Handle::Plain(token)];
+        self.pin = Some(pin);
+        let _ = tokio::time::timeout(Duration::from_secs(2), heard.notified()).await;
+        Ok(())
+    }
+
+    /// Samples and replies refused because they did not come from the pinned gateway's
+    /// session (0 unpinned).
+    pub fn rejected(&self) -> u64 {
+        self.pin
+            .as_ref()
+            .map_or(0, |p| p.rejected.load(Ordering::Relaxed))
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -322,17 +451,22 @@ impl Client {
     {
         let key = self.key(topic, team);
         let prefix = self.prefix.clone();
+        let pin = self.pin.clone();
         let on_sample = move |sample: Sample| {
-            let Some(ParsedKey::Frame { kind, .. }) =
-                keys::parse_key(&prefix, sample.key_expr().as_str())
-            else {
+            // Checked as if the network lied: the payload must be what the gateway would
+            // have sent under this very key; anything else is counted, never delivered.
+            let Some((team, kind)) = parse_frame_key(&prefix, sample.key_expr().as_str()) else {
                 stats.errors.fetch_add(1, Ordering::Relaxed);
                 return;
             };
             if topic == Topic::AnyFrame && !matches!(kind, Kind::Frame(_)) {
                 return;
             }
-            match Message::from_msgpack(&sample.payload().to_bytes(), kind) {
+            if !pinned_accept(&pin, sample_session(&sample)) {
+                return;
+            }
+            let payload = sample.payload().to_bytes();
+            match Message::from_msgpack_for_key(&payload, kind, Some(team), None) {
                 Ok(msg) => deliver(msg),
                 Err(_) => {
                     stats.errors.fetch_add(1, Ordering::Relaxed);
@@ -357,42 +491,85 @@ impl Client {
         }
     }
 
-    /// The current value of a frame kind for a team, by query.
+    /// The current value of a frame kind for a team, by query. Replies that are not what
+    /// the gateway would have sent under that key are skipped: the first valid one wins.
     pub async fn latest(&self, kind: FrameKind, team: u16) -> Result<Option<Message>, Error> {
         let key = keys::frame_key(&self.prefix, kind.as_str(), Some(team));
-        self.query_one(&key, Kind::Frame(kind)).await
+        Ok(self
+            .query(&key, Kind::Frame(kind))
+            .await?
+            .into_iter()
+            .next())
     }
 
-    /// The latest health message of a gateway (`"*"` for any).
+    /// The latest health message of a gateway (`"*"` for any); invalid replies are skipped.
     pub async fn health(&self, name: &str) -> Result<Option<Health>, Error> {
         let key = keys::health_key(&self.prefix, name);
-        Ok(match self.query_one(&key, Kind::Health).await? {
-            Some(Message::Health(h)) => Some(*h),
-            _ => None,
-        })
+        Ok(self.healths(&key).await?.into_iter().next())
     }
 
-    async fn query_one(&self, key: &str, kind: Kind) -> Result<Option<Message>, Error> {
+    async fn healths(&self, key: &str) -> Result<Vec<Health>, Error> {
+        Ok(self
+            .query(key, Kind::Health)
+            .await?
+            .into_iter()
+            .filter_map(|m| match m {
+                Message::Health(h) => Some(*h),
+                _ => None,
+            })
+            .collect())
+    }
+
+    /// Every valid reply, each checked against the key it came under. Zenoh's default
+    /// consolidation keeps one reply per key, so any session's answer could hide the
+    /// gateway's: take them all.
+    async fn query(&self, key: &str, kind: Kind) -> Result<Vec<Message>, Error> {
         let replies = self
             .session
             .get(key)
+            .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(zerr("get"))?;
+        let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                return Message::from_msgpack(&sample.payload().to_bytes(), kind).map(Some);
+            let replier = reply.replier_id().map(|id| id.zid().to_string());
+            let Ok(sample) = reply.result() else { continue };
+            if !pinned_accept(&self.pin, replier) {
+                continue;
             }
+            let key = sample.key_expr().as_str();
+            let payload = sample.payload().to_bytes();
+            let msg = if kind == Kind::Health {
+                parse_health_key(&self.prefix, key).and_then(|name| {
+                    Message::from_msgpack_for_key(&payload, kind, None, Some(&name)).ok()
+                })
+            } else {
+                parse_frame_key(&self.prefix, key)
+                    .filter(|(_, k)| *k == kind)
+                    .and_then(|(team, _)| {
+                        Message::from_msgpack_for_key(&payload, kind, Some(team), None).ok()
+                    })
+            };
+            out.extend(msg);
         }
-        Ok(None)
+        Ok(out)
     }
 
-    /// Names of the gateways alive now (from their liveliness tokens).
+    /// Names of the gateways alive now: a liveliness token and a valid health answer under
+    /// the same name (a token alone is anyone's to declare).
     pub async fn gateways(&self) -> Result<Vec<String>, Error> {
+        let name = self.pin.as_ref().map_or("*", |p| p.name.as_str());
+        let answered: Vec<String> = self
+            .healths(&keys::health_key(&self.prefix, name))
+            .await?
+            .into_iter()
+            .map(|h| h.name)
+            .collect();
         let replies = self
             .session
             .liveliness()
-            .get(keys::token_key(&self.prefix, "*"))
+            .get(keys::token_key(&self.prefix, name))
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(zerr("liveliness get"))?;
@@ -408,6 +585,7 @@ impl Client {
                 }
             }
         }
+        names.retain(|n| answered.contains(n));
         names.sort();
         names.dedup();
         Ok(names)

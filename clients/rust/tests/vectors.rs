@@ -108,7 +108,9 @@ fn invalid_vectors_are_refused_with_a_reason() {
     for case in cases("invalid") {
         let name = case["name"].as_str().unwrap();
         let kind = Kind::parse(case["kind"].as_str().unwrap()).unwrap();
-        let err = Message::from_msgpack(&hex(&case["msgpack"]), kind)
+        let team = case["team"].as_u64().map(|t| t as u16);
+        let gateway = case["gateway"].as_str();
+        let err = Message::from_msgpack_for_key(&hex(&case["msgpack"]), kind, team, gateway)
             .expect_err(&format!("{name}: accepted"));
         assert!(!err.to_string().is_empty());
     }
@@ -292,5 +294,18 @@ fn key_vectors() {
             })
         };
         assert_eq!(parsed, expected, "{name}: parsed");
+    }
+}
+
+#[test]
+fn health_from_a_gateway_without_recording_error_still_decodes() {
+    let case = &cases("health")[0];
+    let mut v: serde_json::Map<String, Value> =
+        serde_json::from_value(case["message"].clone()).unwrap();
+    assert!(v.remove("recording_error").is_some());
+    let older = rmp_serde::to_vec_named(&v).unwrap();
+    match Message::from_msgpack(&older, Kind::Health).unwrap() {
+        Message::Health(h) => assert_eq!(h.recording_error, ""),
+        other => panic!("not health: {other:?}"),
     }
 }

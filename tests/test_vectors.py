@@ -132,7 +132,7 @@ def test_invalid_payload_rejected(case: dict[str, Any]) -> None:
     with pytest.raises(MessageError) as e:
         decode_message(bytes.fromhex(case["msgpack"]), case["kind"], case.get("team"),
                        case.get("gateway"))
-    assert str(e.value)
+    assert case["fault"] in str(e.value), "the error must name what is wrong"
 
 
 def test_missing_vector_file_fails_loudly(tmp_path: Any, monkeypatch: Any) -> None:

@@ -257,6 +257,35 @@ def streams() -> None:
           "the events (BytesDiscarded omitted) and final counters, after end_of_stream()", cases)
 
 
+#: The word each client's error must contain for each invalid vector: the field at fault, or
+#: what is wrong when no one field is (both languages are held to it).
+INVALID_FAULT = {
+    "not-msgpack": "msgpack", "truncated-map": "msgpack", "not-a-map": "map",
+    "missing-team": "team", "team-is-a-string": "team", "unknown-frame-kind": "frame",
+    "kind-mismatch": "frame", "leds-missing-key": "leds", "team-out-of-range": "team",
+    "channel-out-of-range": "channel", "byte-out-of-range": "led1", "raw-wrong-length": "raw",
+    "moding-disagrees-with-ctrl": "moding_a", "missing-moding": "moding_c",
+    "pwm-too-short": "pwm", "breaker-number-out-of-range": "breakers_tripped",
+    "health-field-wrong-type": "bytes_read", "health-teams-not-a-list": "teams_seen",
+    "health-packets-wrong-keys": "packets", "health-rate-not-a-number": "rates_hz",
+    "health-missing-extra": "extra", "moding-is-a-bool": "moding_a",
+    "raw-unknown-frame": "frame", "volts-zero-for-nonzero-raw": "main_battery_volts",
+    "volts-nan": "main_battery_volts", "volts-infinite": "backup_battery_volts",
+    "volts-negative": "main_battery_volts", "volts-scale-over-bound": "main_battery_volts",
+    "volts-scales-differ": "volts", "field-disagrees-with-raw": "main_battery_raw",
+    "pwm-disagrees-with-raw": "pwm", "oi-port-disagrees-with-raw": "ports",
+    "team-disagrees-with-raw": "team", "team-disagrees-with-key": "team",
+    "raw-without-marker": "marker", "type-bits-disagree-with-kind": "raw",
+    "padded-over-size-bound": "bound", "raw-team-disagrees-with-packet": "team",
+    "raw-frame-disagrees-with-type-bits": "frame", "raw-packet-without-marker": "marker",
+    "raw-team-disagrees-with-key": "team", "health-uptime-nan": "uptime_s",
+    "health-rate-infinite": "rates_hz", "health-rate-unknown-kind": "rates_hz",
+    "health-extra-holds-bytes": "extra", "health-extra-holds-nan": "extra",
+    "health-extra-nested": "extra", "health-name-disagrees-with-key": "name",
+    "health-padded-over-size-bound": "bound",
+}
+
+
 def invalid() -> None:
     good = decode_packet(Simulator().packet(0), False)
     assert good is not None
@@ -316,6 +345,8 @@ def invalid() -> None:
                                    "raw": bytes(26)}, use_bin_type=True).hex()},
     ]
     cases += _hostile(good, health)
+    for c in cases:
+        c["fault"] = INVALID_FAULT[c["name"]]
     write("invalid", "payloads every client must reject with an error naming the problem; "
           "`team` and `gateway`, where given, are the key's (the payload is published under "
           "another team's or gateway's key)", cases)

@@ -384,6 +384,23 @@ impl Frame {
                 max: MAX_FRAME_PAYLOAD,
             });
         }
+        // The `frame` field first, so another kind's payload is refused for its kind, not
+        // for the first field the two kinds do not share.
+        #[derive(Deserialize)]
+        struct Head {
+            frame: String,
+        }
+        let head: Head = decode(payload, kind.as_str())?;
+        match FrameKind::parse(&head.frame) {
+            None => return Err(Error::UnknownKind { kind: head.frame }),
+            Some(found) if found != kind => {
+                return Err(Error::KindMismatch {
+                    expected: kind.as_str(),
+                    found: found.as_str(),
+                })
+            }
+            Some(_) => {}
+        }
         let frame = Self::decode_unchecked(payload, kind)?;
         frame.validate()?;
         frame.check_raw()?;
@@ -749,10 +766,43 @@ fn encode<T: Serialize>(value: &T) -> Vec<u8> {
     rmp_serde::to_vec_named(value).expect("msgpack encoding of a message")
 }
 
+/// Deserialize, naming in the error the field at fault (`leds.switch3`, `rates_hz.oi`), or
+/// saying the payload is not msgpack or not a map when no field is.
 fn decode<T: serde::de::DeserializeOwned>(payload: &[u8], what: &'static str) -> Result<T, Error> {
-    rmp_serde::from_slice(payload).map_err(|e| Error::Msgpack {
-        what,
-        reason: e.to_string(),
+    use rmp_serde::decode::Error as E;
+    // Every message is a msgpack map (fixmap, map16 or map32): structs must not be read from
+    // arrays, which serde would otherwise accept.
+    match payload.first() {
+        None => {
+            return Err(Error::Msgpack {
+                what,
+                reason: "not msgpack: empty payload".into(),
+            })
+        }
+        Some(0x80..=0x8f | 0xde | 0xdf) => {}
+        Some(0xc1) => {
+            return Err(Error::Msgpack {
+                what,
+                reason: "not msgpack: 0xc1 is no msgpack marker".into(),
+            })
+        }
+        Some(marker) => {
+            return Err(Error::Msgpack {
+                what,
+                reason: format!("not a map: starts with marker 0x{marker:02x}"),
+            })
+        }
+    }
+    let mut de = rmp_serde::Deserializer::from_read_ref(payload);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let reason = match (&inner, path.as_str()) {
+            (E::InvalidMarkerRead(_) | E::InvalidDataRead(_), _) => format!("not msgpack: {inner}"),
+            (_, "." | "") => format!("not a map of the message's fields: {inner}"),
+            _ => format!("field {path}: {inner}"),
+        };
+        Error::Msgpack { what, reason }
     })
 }
 

@@ -105,6 +105,7 @@ fn raw_and_health_vectors() {
 
 #[test]
 fn invalid_vectors_are_refused_with_a_reason() {
+    let mut unnamed = Vec::new();
     for case in cases("invalid") {
         let name = case["name"].as_str().unwrap();
         let kind = Kind::parse(case["kind"].as_str().unwrap()).unwrap();
@@ -112,8 +113,12 @@ fn invalid_vectors_are_refused_with_a_reason() {
         let gateway = case["gateway"].as_str();
         let err = Message::from_msgpack_for_key(&hex(&case["msgpack"]), kind, team, gateway)
             .expect_err(&format!("{name}: accepted"));
-        assert!(!err.to_string().is_empty());
+        let fault = case["fault"].as_str().unwrap();
+        if !err.to_string().contains(fault) {
+            unnamed.push(format!("{name}: the error must name {fault:?}: {err}"));
+        }
     }
+    assert!(unnamed.is_empty(), "{}", unnamed.join("\n"));
 }
 
 fn run_stream(case: &Value, chunks: &[Vec<u8>]) -> (Vec<Value>, Vec<String>, StreamDecoder) {

@@ -234,9 +234,13 @@ class Gateway:
 
     def publish_frame(self, frame: Frame) -> None:
         base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
-        self.publisher.put(base + frame.FRAME, frame.to_msgpack())
-        self.publisher.put(base + keys.RAW, RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME,
-                                                      frame.team, frame.raw).to_msgpack())
+        payload = frame.to_msgpack()
+        raw = RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME, frame.team,
+                        frame.raw).to_msgpack()
+        # Both encoded first, then put back to back: Zenoh's TX thread, woken by the first,
+        # finds the second already queued and sends both in one write (one wake-up, not two).
+        self.publisher.put(base + frame.FRAME, payload)
+        self.publisher.put(base + keys.RAW, raw)
 
     # -- health ---------------------------------------------------------------------------------
 

@@ -1,11 +1,17 @@
-"""The gateway's footprint at the real packet rate: CPU time per 1,000 packets at 40 Hz and
-peak RSS, read from /proc for a gateway subprocess on a pseudo-terminal with one subscriber.
+"""The gateway's footprint at the real packet rate: CPU per packet at 40 Hz and peak RSS, for a
+gateway subprocess on a pseudo-terminal with one subscriber on every key (``ifi/**``: frames,
+raw packets and health).
 
-Baselines from the same run: the same gateway idle (no packets) for the same wall time, and
-the peak RSS of a bare Python process holding one Zenoh session. Aim: under 1% of one core,
-under 80 MB.
+The baseline, run in the same script on a pty and subscriber of its own: a bare loop that
+selects on the pty, reads, and puts each read once on a plain Zenoh publisher (one sample a
+read, no decoding), the least any gateway can cost. Also printed: the gateway idle (no packets)
+over the same wall time, and the peak RSS of a bare Python process holding one Zenoh session.
+CPU is every thread's time on CPU from /proc/<pid>/task/*/schedstat (nanoseconds, where
+/proc/<pid>/stat counts 10 ms ticks); voluntary context switches count the wake-ups. Runs
+alternate gateway and baseline; medians and the spread are printed. Aim: 1% of one core
+streaming, 0.2% idle, 80 MB.
 
-    python bench/footprint.py [--packets N]
+    python bench/footprint.py [--packets N] [--runs N]
 """
 
 from __future__ import annotations
@@ -13,37 +19,57 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import time
 import tty
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
-TICK = os.sysconf("SC_CLK_TCK")
 
+SUBSCRIBER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+n = [0]
+deadline = time.monotonic() + 60
+while True:
+    try:
+        z = zenoh.open(c)
+        break
+    except zenoh.ZError:
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.1)
+with z:
+    z.declare_subscriber("ifi/**", lambda s: n.__setitem__(0, n[0] + 1))
+    print("ready", flush=True)
+    sys.stdin.readline()
+print(n[0], flush=True)
+"""
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+BARE_LOOP = """
+import json, os, select, sys, zenoh
+c = zenoh.Config()
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints", json.dumps([sys.argv[2]]))
+fd = os.open(sys.argv[1], os.O_RDONLY | os.O_NOCTTY)
+with zenoh.open(c) as z:
+    pub = z.declare_publisher("ifi/bare/raw", congestion_control=zenoh.CongestionControl.DROP)
+    print("ready", flush=True)
+    while True:
+        select.select([fd], [], [])
+        data = os.read(fd, 4096)
+        if not data:
+            break
+        pub.put(data)
+"""
 
-
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
-
-
-def peak_rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-BARE = """
-import sys, time, zenoh
+BARE_SESSION = """
+import sys, zenoh
 c = zenoh.Config()
 c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
@@ -53,64 +79,138 @@ with zenoh.open(c):
 """
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--packets", type=int, default=1000)
-    ap.add_argument("--rate", type=float, default=40.0)
-    args = ap.parse_args()
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def threads(pid: int) -> tuple[float, int]:
+    """(seconds on CPU, voluntary context switches) summed over the process's threads."""
+    cpu, wakes = 0, 0
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            cpu += int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+            status = Path(f"/proc/{pid}/task/{tid}/status").read_text()
+        except OSError:
+            continue  # a thread that ended meanwhile
+        wakes += int(status.split("voluntary_ctxt_switches:")[1].split()[0])
+    return cpu / 1e9, wakes
+
+
+def peak_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def wait_line(p: subprocess.Popen, want: str, what: str) -> None:
+    assert p.stdout is not None
+    line = p.stdout.readline().strip()
+    if line != want:
+        raise SystemExit(f"{what} failed to start: {line!r}")
+
+
+def run_one(kind: str, packets: int, rate: float, idle_too: bool) -> dict[str, float]:
     from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
-    gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
-                           os.ttyname(slave), "--listen", f"tcp/127.0.0.1:{port}",
-                           "--no-multicast", "--name", "bench", "--log-level", "warning"],
-                          env=ENV)
-    time.sleep(1.5)
-    sub = subprocess.Popen([sys.executable, str(ROOT / "bench" / "latency.py"), "sub-gateway",
-                            str(port), str(args.packets)], stdout=subprocess.PIPE, text=True,
-                           env=ENV)
+    ep = f"tcp/127.0.0.1:{port}"
+    if kind == "gateway":
+        proc = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
+                                 os.ttyname(slave), "--listen", ep, "--no-multicast", "--name",
+                                 "bench", "--log-level", "warning"], env=ENV)
+    else:
+        proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, os.ttyname(slave), ep],
+                                stdout=subprocess.PIPE, text=True, env=ENV)
+        wait_line(proc, "ready", "the bare loop")
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, ep], stdin=subprocess.PIPE,
+                           stdout=subprocess.PIPE, text=True, env=ENV)
+    out: dict[str, float] = {}
     try:
-        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
-        wall = args.packets / args.rate
-        c0 = cpu_seconds(gw.pid)
-        time.sleep(wall)
-        idle = cpu_seconds(gw.pid) - c0
-        c1 = cpu_seconds(gw.pid)
+        wait_line(sub, "ready", "the subscriber")
+        wall = packets / rate
+        if idle_too:
+            c0, w0 = threads(proc.pid)
+            time.sleep(wall)
+            c1, w1 = threads(proc.pid)
+            out["idle_pct"] = (c1 - c0) / wall * 100
+            out["idle_wakes_s"] = (w1 - w0) / wall
+        c0, w0 = threads(proc.pid)
         t = time.monotonic()
-        for i in range(args.packets):
+        for i in range(packets):
             os.write(master, sim.packet(i))
-            t += 1 / args.rate
+            t += 1 / rate
             time.sleep(max(0.0, t - time.monotonic()))
-        busy = cpu_seconds(gw.pid) - c1
-        rss = peak_rss_mb(gw.pid)
+        c1, w1 = threads(proc.pid)
+        out["pct"] = (c1 - c0) / wall * 100
+        out["us_per_packet"] = (c1 - c0) / packets * 1e6
+        out["wakes_per_packet"] = (w1 - w0) / packets
+        out["rss_mb"] = peak_rss_mb(proc.pid)
+        assert sub.stdin is not None
+        sub.stdin.write("\n")
+        sub.stdin.flush()
+        got, _ = sub.communicate(timeout=30)
+        out["samples_per_packet"] = int(got.strip().splitlines()[-1]) / packets
     finally:
-        gw.terminate()
-        gw.wait(timeout=10)
-        sub.kill()
+        if sub.poll() is None:
+            sub.kill()
+        proc.terminate()
+        proc.wait(timeout=10)
         os.close(master)
         os.close(slave)
-    bare = subprocess.Popen([sys.executable, "-c", BARE], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=ENV)
-    assert bare.stdout is not None and bare.stdout.readline().strip() == "up"
+    return out
+
+
+def spread(values: list[float]) -> str:
+    return f"{statistics.median(values):6.2f} (range {min(values):.2f}-{max(values):.2f})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--packets", type=int, default=400)
+    ap.add_argument("--rate", type=float, default=40.0)
+    ap.add_argument("--runs", type=int, default=3)
+    args = ap.parse_args()
+    gw: list[dict[str, float]] = []
+    bare: list[dict[str, float]] = []
+    for _ in range(args.runs):
+        gw.append(run_one("gateway", args.packets, args.rate, idle_too=True))
+        bare.append(run_one("bare", args.packets, args.rate, idle_too=False))
+    session = subprocess.Popen([sys.executable, "-c", BARE_SESSION], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True, env=ENV)
+    wait_line(session, "up", "the bare session")
     time.sleep(1.0)
-    bare_rss = peak_rss_mb(bare.pid)
-    assert bare.stdin is not None
-    bare.stdin.write("\n")
-    bare.stdin.flush()
-    bare.wait(timeout=10)
-    per_1000 = busy / args.packets * 1000
-    print(f"{args.packets} packets at {args.rate:.0f} Hz over {wall:.1f} s")
-    print(f"gateway CPU, streaming : {busy:.3f} s = {per_1000:.3f} s per 1000 packets = "
-          f"{busy / wall * 100:.2f}% of one core")
-    print(f"gateway CPU, idle      : {idle:.3f} s over the same time = "
-          f"{idle / wall * 100:.2f}% of one core")
-    print(f"ratio streaming/idle   : {busy / idle:.2f}x" if idle > 0 else
-          "ratio streaming/idle   : idle used no measurable CPU")
-    print(f"peak RSS: gateway {rss:.1f} MB, bare Python + Zenoh session {bare_rss:.1f} MB, "
-          f"ratio {rss / bare_rss:.2f}x")
+    session_rss = peak_rss_mb(session.pid)
+    assert session.stdin is not None
+    session.stdin.write("\n")
+    session.stdin.flush()
+    session.wait(timeout=10)
+
+    def col(rows: list[dict[str, float]], key: str) -> list[float]:
+        return [r[key] for r in rows]
+
+    print(f"{args.packets} packets at {args.rate:.0f} Hz, {args.runs} runs each, one subscriber "
+          f"on ifi/**; median (range)")
+    print(f"gateway   CPU % of a core {spread(col(gw, 'pct'))}   "
+          f"us/packet {spread(col(gw, 'us_per_packet'))}")
+    print(f"          wake-ups/packet {spread(col(gw, 'wakes_per_packet'))}   "
+          f"samples delivered/packet {spread(col(gw, 'samples_per_packet'))}")
+    print(f"bare loop CPU % of a core {spread(col(bare, 'pct'))}   "
+          f"us/packet {spread(col(bare, 'us_per_packet'))}")
+    print(f"          wake-ups/packet {spread(col(bare, 'wakes_per_packet'))}   "
+          f"samples delivered/packet {spread(col(bare, 'samples_per_packet'))}")
+    ratios = [g["pct"] / b["pct"] for g, b in zip(gw, bare)]
+    print(f"ratio gateway/bare loop: {spread(ratios)}")
+    print(f"gateway idle: CPU % of a core {spread(col(gw, 'idle_pct'))}   "
+          f"wake-ups/s {spread(col(gw, 'idle_wakes_s'))}")
+    rss = statistics.median(col(gw, "rss_mb"))
+    print(f"peak RSS: gateway {rss:.1f} MB, bare Python + Zenoh session {session_rss:.1f} MB, "
+          f"ratio {rss / session_rss:.2f}x")
 
 
 if __name__ == "__main__":

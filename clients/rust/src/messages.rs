@@ -766,6 +766,9 @@ fn encode<T: Serialize>(value: &T) -> Vec<u8> {
     rmp_serde::to_vec_named(value).expect("msgpack encoding of a message")
 }
 
+/// How deep a payload may nest before it is refused (messages need 3; maps of `extra` 4).
+const MAX_DEPTH: usize = 16;
+
 /// Deserialize, naming in the error the field at fault (`leds.switch3`, `rates_hz.oi`), or
 /// saying the payload is not msgpack or not a map when no field is.
 fn decode<T: serde::de::DeserializeOwned>(payload: &[u8], what: &'static str) -> Result<T, Error> {
@@ -794,6 +797,9 @@ fn decode<T: serde::de::DeserializeOwned>(payload: &[u8], what: &'static str) ->
         }
     }
     let mut de = rmp_serde::Deserializer::from_read_ref(payload);
+    // A payload nested thousands deep (a health `extra` of maps in maps) would overflow the
+    // stack before any check runs; no message of ours nests more than a few levels.
+    de.set_max_depth(MAX_DEPTH);
     serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner();

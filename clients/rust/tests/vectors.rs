@@ -314,3 +314,24 @@ fn health_from_a_gateway_without_recording_error_still_decodes() {
         other => panic!("not health: {other:?}"),
     }
 }
+
+#[test]
+fn a_payload_nested_as_deep_as_its_size_bound_allows_is_refused_not_a_stack_overflow() {
+    // One byte a level (a one-element array in an array ...), just inside each size bound.
+    for (kind, bound) in [
+        (Kind::Health, 16_384),
+        (Kind::Frame(FrameKind::Status), 2048),
+        (Kind::Raw, 256),
+    ] {
+        let mut payload = vec![0x81, 0xa5];
+        payload.extend_from_slice(b"extra");
+        payload.extend_from_slice(&[0x81, 0xa1, b'a']); // {"extra": {"a": [[[...]]]}}
+        payload.resize(bound - 1, 0x91);
+        payload.push(0xc0);
+        let err = Message::from_msgpack(&payload, kind).expect_err("refused");
+        assert!(
+            err.to_string().contains("depth") || err.to_string().contains("deep"),
+            "{err}"
+        );
+    }
+}

@@ -6,10 +6,12 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from gateway import __version__
 from gateway.serve import add_serve_parser, cmd_serve
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
+from ifi_client.protocol.names import MapError, load_map
 from ifi_client.protocol.recording import CaptureError
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import SOURCES
@@ -35,13 +37,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ifi-gateway {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    p = sub.add_parser("decode", help="decode a raw capture or a recording to JSON lines or CSV")
+    p = sub.add_parser("decode", help="decode a raw capture or a recording to JSON lines, "
+                                      "CSV, WPILOG or MCAP")
     p.add_argument("file", help="raw capture (cat /dev/ttyUSB0 > file), .ifirec file or folder")
-    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl")
+    p.add_argument("--format", choices=("jsonl", "csv", "wpilog", "mcap"), default="jsonl",
+                   help="jsonl (default), csv, wpilog (AdvantageScope), mcap (Foxglove, "
+                        "PlotJuggler)")
+    p.add_argument("--csv-layout", choices=("both", "frames", "table"), default="both",
+                   help="csv: one file per frame type (frames), AdvantageScope's table "
+                        "OUT-table.csv (table), or both (default)")
+    p.add_argument("--map", metavar="FILE",
+                   help="the team's map (TOML): named values beside the raw fields")
     p.add_argument("--source", choices=SOURCES, default="auto")
     p.add_argument("-o", "--output", metavar="OUT",
                    help="jsonl: output file (default stdout); csv: file prefix, one "
-                        "OUT-<frame>.csv per frame type (default: the input's name)")
+                        "OUT-<frame>.csv per frame type (default: the input's name); "
+                        "wpilog, mcap: output file (default: the input's name + suffix)")
     p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
@@ -64,26 +75,51 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
-    if args.format == "jsonl":
+    team_map = None
+    if args.map:
+        try:
+            team_map = load_map(args.map)
+        except MapError as e:
+            raise UsageError(str(e)) from None
+    if args.format == "jsonl" and team_map is None:
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
         if not args.quiet:
             print(summary(decoder.stats, decoder.detected), file=sys.stderr)
         return 0
-    from gateway.export import CsvFiles
+    from gateway import export
 
-    prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
-    csv_files = CsvFiles(prefix)
+    stem = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
     try:
-        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale)
+        if args.format == "jsonl":
+            writers: list[Any] = [export.JsonlNamed(args.output, team_map)]
+        elif args.format == "csv":
+            writers = []
+            if args.csv_layout in ("both", "frames"):
+                writers.append(export.CsvFiles(stem, team_map))
+            if args.csv_layout in ("both", "table"):
+                writers.append(export.AdvantageScopeCsv(f"{stem}-table.csv", team_map))
+        elif args.format == "wpilog":
+            writers = [export.WpilogFile(args.output or stem + ".wpilog", team_map)]
+        else:
+            writers = [export.McapFile(args.output or stem + ".mcap", team_map)]
+    except export.ExportError as e:
+        raise UsageError(str(e)) from None
+    write = writers[0].write if len(writers) == 1 else (
+        lambda frame: [w.write(frame) for w in writers])
+    try:
+        decoder = decode_file(args.file, write, args.source, args.battery_scale)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
         raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     finally:
-        csv_files.close()
+        for w in writers:
+            w.close()
     if not args.quiet:
         print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        print("wrote " + (", ".join(csv_files.paths) or "no files"), file=sys.stderr)
+        paths = [p for w in writers for p in w.paths]
+        if paths:
+            print("wrote " + ", ".join(paths), file=sys.stderr)
     return 0
 
 

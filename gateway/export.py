@@ -1,11 +1,39 @@
-"""Offline output formats beyond JSON lines (which ``ifi_client.tools.decode`` writes): CSV."""
+"""Offline output formats beyond JSON lines (which ``ifi_client.tools.decode`` writes): CSV
+(one file per frame type, and AdvantageScope's table), WPILOG and MCAP.
+
+WPILOG and MCAP need optional packages (``pip install 'ifi-gateway[wpilog,mcap]'``), imported
+only when asked for. With a team map, every format carries the named values beside the raw
+fields, never instead of them.
+"""
 
 from __future__ import annotations
 
 import csv
+import importlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TextIO
 
-from ifi_client.protocol.messages import Frame, json_dict
+from ifi_client.protocol.fields import (
+    BOOLEAN,
+    DOUBLE,
+    FIELDS,
+    INT,
+    INT_ARRAY,
+    RAW,
+    UNITS,
+    named_type,
+    values,
+)
+from ifi_client.protocol.messages import Frame, RawPacket, json_dict, json_line
+from ifi_client.protocol.names import Entry, NamedValue, TeamMap
+from ifi_client.protocol.simulator import PACKET_PERIOD_S
+
+#: The repository's schemas (MCAP schema records are taken from here).
+SCHEMAS = Path(__file__).resolve().parent.parent / "schemas"
 
 
 def flatten(d: dict[str, Any]) -> dict[str, Any]:
@@ -36,10 +64,12 @@ def flatten(d: dict[str, Any]) -> dict[str, Any]:
 
 
 class CsvFiles:
-    """One CSV file per frame type, opened on first use: ``<prefix>-<frame>.csv``."""
+    """One CSV file per frame type, opened on first use: ``<prefix>-<frame>.csv``. With a
+    map, the frame's named values follow its fields, as ``named/<group>/<name>`` columns."""
 
-    def __init__(self, prefix: str) -> None:
+    def __init__(self, prefix: str, team_map: TeamMap | None = None) -> None:
         self.prefix = prefix
+        self.team_map = team_map
         self._files: dict[str, tuple[TextIO, csv.DictWriter]] = {}
 
     @property
@@ -48,6 +78,9 @@ class CsvFiles:
 
     def write(self, frame: Frame) -> None:
         row = flatten(json_dict(frame))
+        if self.team_map is not None:
+            for e, v in self.team_map.pairs(frame):
+                row[f"named/{e.key}"] = named_scalar(e, v)
         entry = self._files.get(frame.FRAME)
         if entry is None:
             fh = open(f"{self.prefix}-{frame.FRAME}.csv", "w", newline="")
@@ -59,3 +92,363 @@ class CsvFiles:
     def close(self) -> None:
         for fh, _ in self._files.values():
             fh.close()
+
+
+# -- the formats the tools teams already use open (issue: WPILOG, MCAP, AdvantageScope CSV) ------
+#
+# Timestamps: a frame's receive time (``rx_time_ns``, ns since the Unix epoch). A raw capture
+# has none (``rx_time_ns`` 0), so its packets are laid out at the controller's packet period:
+# packet n (``seq`` n, from 0) at (n + 1) x 26.2 ms after the epoch, never at 0, which WPILOG
+# reads as "now". The frames' own ``rx_time_ns`` fields stay as decoded (0).
+
+PACKET_PERIOD_NS = round(PACKET_PERIOD_S * 1e9)
+
+
+def frame_time_ns(frame: Frame) -> int:
+    """When a frame happened, for a timeline: its receive time, or synthesized (above)."""
+    return frame.rx_time_ns or (frame.seq + 1) * PACKET_PERIOD_NS
+
+
+def topic_base(prefix: str, team: int, kind: str) -> str:
+    """``/<prefix>/<team>/<kind>``: the NT4 topic and WPILOG entry prefix of a frame kind."""
+    return f"/{prefix}/{team}/{kind}"
+
+
+def named_scalar(entry: Entry, value: NamedValue) -> Any:
+    """A named value as one typed scalar: an entry with labels gives its label (or the
+    number as text when no label matches), a button a bool, else the number."""
+    if entry.labels:
+        return value.label if value.label is not None else str(value.raw)
+    return value.value
+
+
+class ExportError(Exception):
+    """An export that cannot run (an optional package missing); one line for the user."""
+
+
+def _need(module: str, extra: str) -> Any:
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ExportError(f"this format needs the {extra!r} extra: pip install "
+                          f"'ifi-gateway[{extra}]'") from None
+
+
+_WPILOG_TYPES = {INT: "int64", DOUBLE: "double", BOOLEAN: "boolean", RAW: "raw",
+                 INT_ARRAY: "int64[]", "string": "string"}
+
+
+class WpilogFile:
+    """A WPILOG file for AdvantageScope, written with wpiutil's DataLogWriter: one entry per
+    field, ``/<prefix>/<team>/<frame>/<field>`` as the NT4 bridge names its topics, named
+    values under ``/<prefix>/<team>/named/<group>/<name>``, units in each entry's metadata
+    (JSON), timestamps in µs from ``frame_time_ns``. A field is written at its first frame
+    and then whenever its value changes (a WPILOG value holds until the next record); ``seq``
+    changes with every packet, so each packet leaves at least one record."""
+
+    def __init__(self, path: str, team_map: TeamMap | None = None, prefix: str = "ifi") -> None:
+        wpiutil = _need("wpiutil", "wpilog")
+        header = {"writer": "ifi-gateway decode"}
+        if team_map is not None:
+            header["map"] = team_map.doc
+        self.path = path
+        try:
+            self.log = wpiutil.DataLogWriter(path, json.dumps(header))
+        except Exception as e:  # wpiutil raises its own OSError-like types
+            raise ExportError(f"cannot write {path}: {e}") from None
+        self.team_map = team_map
+        self.prefix = prefix
+        self.records = 0
+        # (team, kind) -> (append functions, entry ids, last values)
+        self._blocks: dict[tuple[int, str], list[Any]] = {}
+        self._named: dict[tuple[int, str], list[Any]] = {}
+
+    def _appender(self, nt_type: str) -> Callable[[int, Any, int], None]:
+        log = self.log
+        return {INT: log.appendInteger, DOUBLE: log.appendDouble, BOOLEAN: log.appendBoolean,
+                RAW: log.appendRaw, INT_ARRAY: log.appendIntegerArray,
+                "string": log.appendString}[nt_type]
+
+    def _start(self, name: str, nt_type: str, meta: dict[str, str], t_us: int) -> int:
+        return self.log.start(name, _WPILOG_TYPES[nt_type], json.dumps(meta) if meta else "",
+                              t_us)
+
+    def write(self, frame: Frame) -> None:
+        t_us = frame_time_ns(frame) // 1000
+        kind = frame.FRAME
+        key = (frame.team, kind)
+        block = self._blocks.get(key)
+        if block is None:
+            base = topic_base(self.prefix, frame.team, kind)
+            fields = FIELDS[kind]
+            block = self._blocks[key] = [
+                [self._appender(t) for _, t in fields],
+                [self._start(f"{base}/{p}", t, {"unit": UNITS[p]} if p in UNITS else {}, t_us)
+                 for p, t in fields],
+                None]
+        appends, ids, last = block
+        vals = values(frame)
+        if last is None:
+            for i, v in enumerate(vals):
+                appends[i](ids[i], v, t_us)
+            self.records += len(vals)
+        else:
+            for i, v in enumerate(vals):
+                if v != last[i]:
+                    appends[i](ids[i], v, t_us)
+                    self.records += 1
+        block[2] = vals
+        if self.team_map is not None:
+            self._write_named(frame, t_us)
+
+    def _write_named(self, frame: Frame, t_us: int) -> None:
+        assert self.team_map is not None
+        pairs = self.team_map.pairs(frame)
+        if not pairs:
+            return
+        key = (frame.team, frame.FRAME)
+        block = self._named.get(key)
+        if block is None:
+            base = f"/{self.prefix}/{frame.team}/named"
+            block = self._named[key] = [
+                [self._appender(named_type(e)) for e, _ in pairs],
+                [self._start(f"{base}/{e.key}", named_type(e),
+                             {"unit": e.unit, "source": e.source} if e.unit
+                             else {"source": e.source}, t_us) for e, _ in pairs],
+                None]
+        appends, ids, last = block
+        vals = [named_scalar(e, v) for e, v in pairs]
+        for i, v in enumerate(vals):
+            if last is None or v != last[i]:
+                appends[i](ids[i], v, t_us)
+                self.records += 1
+        block[2] = vals
+
+    def close(self) -> None:
+        self.log.flush()
+        self.log.stop()
+
+    @property
+    def paths(self) -> list[str]:
+        return [self.path]
+
+
+def bundled_schema(kind: str, schemas: Path = SCHEMAS) -> dict[str, Any]:
+    """A message schema from ``schemas/messages/`` made self-contained (``common.json``'s
+    definitions inlined), as an MCAP schema record must be."""
+    try:
+        schema = json.loads((schemas / "messages" / f"{kind}.json").read_text())
+        common = json.loads((schemas / "messages" / "common.json").read_text())
+    except OSError as e:
+        raise ExportError(f"cannot read the message schemas in {schemas}: {e.strerror}") \
+            from None
+    text = json.dumps(schema).replace('"common.json#/$defs/', '"#/$defs/')
+    out = json.loads(text)
+    out.pop("$id", None)
+    out["$defs"] = {**common.get("$defs", {}), **out.get("$defs", {})}
+    return out
+
+
+def named_schema(schemas: Path = SCHEMAS) -> dict[str, Any]:
+    """The schema of the ``<prefix>/<team>/named`` channel, from ``schemas/map.schema.json``."""
+    try:
+        doc = json.loads((schemas / "map.schema.json").read_text())
+    except OSError as e:
+        raise ExportError(f"cannot read {schemas / 'map.schema.json'}: {e.strerror}") from None
+    out = dict(doc["$defs"]["named_message"])
+    out["$schema"] = doc["$schema"]
+    out["$defs"] = {k: v for k, v in doc["$defs"].items() if k in ("named_value", "name")}
+    return out
+
+
+class McapFile:
+    """An MCAP file for Foxglove, Lichtblick and PlotJuggler: one channel per key expression
+    (``<prefix>/<team>/<frame>`` and ``<prefix>/<team>/raw``, and ``<prefix>/<team>/named``
+    with a map), JSON messages exactly as ``decode`` writes them, each channel's JSON Schema
+    from ``schemas/``, ``log_time`` and ``publish_time`` from ``frame_time_ns``, ``sequence``
+    the packet's ``seq``, and the map as metadata ``ifi-map``."""
+
+    def __init__(self, path: str, team_map: TeamMap | None = None, prefix: str = "ifi") -> None:
+        writer_mod = _need("mcap.writer", "mcap")
+        self.path = path
+        try:
+            self._fh = open(path, "wb")
+        except OSError as e:
+            raise ExportError(f"cannot write {path}: {e.strerror}") from None
+        self.w = writer_mod.Writer(self._fh)
+        self.w.start(profile="", library="ifi-gateway")
+        self.team_map = team_map
+        self.prefix = prefix
+        self.messages = 0
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        if team_map is not None:
+            self.w.add_metadata("ifi-map", {"map": json.dumps(team_map.doc)})
+
+    def _channel(self, topic: str, schema_name: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                schema = named_schema() if schema_name == "named" else bundled_schema(
+                    schema_name)
+                sid = self._schemas[schema_name] = self.w.register_schema(
+                    name=f"ifi.{schema_name}", encoding="jsonschema",
+                    data=json.dumps(schema).encode())
+            cid = self._channels[topic] = self.w.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid)
+        return cid
+
+    def write(self, frame: Frame) -> None:
+        t = frame_time_ns(frame)
+        seq = frame.seq & 0xFFFFFFFF
+        base = f"{self.prefix}/{frame.team}/"
+        add = self.w.add_message
+        add(self._channel(base + frame.FRAME, frame.FRAME), log_time=t, data=json_line(frame),
+            publish_time=t, sequence=seq)
+        raw = RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME, frame.team, frame.raw)
+        add(self._channel(base + "raw", "raw"), log_time=t, data=json_line(raw),
+            publish_time=t, sequence=seq)
+        self.messages += 2
+        if self.team_map is not None:
+            named = self.team_map.named(frame)
+            if named:
+                msg = {"frame": frame.FRAME, "seq": frame.seq, "rx_time_ns": frame.rx_time_ns,
+                       "team": frame.team, "named": [v.to_dict() for v in named]}
+                add(self._channel(base + "named", "named"), log_time=t,
+                    data=json.dumps(msg, separators=(",", ":")).encode(), publish_time=t,
+                    sequence=seq)
+                self.messages += 1
+
+    def close(self) -> None:
+        self.w.finish()
+        self._fh.close()
+
+    @property
+    def paths(self) -> list[str]:
+        return [self.path]
+
+
+def _cell(v: Any) -> str:
+    if v is True:
+        return "true"
+    if v is False:
+        return "false"
+    if isinstance(v, bytes):
+        return v.hex()
+    if isinstance(v, tuple):
+        return " ".join(map(str, v))
+    return str(v)
+
+
+class AdvantageScopeCsv:
+    """AdvantageScope's CSV table layout: ``Timestamp`` (seconds, from ``frame_time_ns``)
+    first, then one column per field named as the NT4 topic (``/ifi/<team>/<frame>/<field>``)
+    and one per named value (``/ifi/<team>/named/<key>``); one row per packet, every column
+    holding its field's latest value (AdvantageScope's "all changes" export), empty before a
+    field's first packet. Booleans are ``true``/``false``, the packet hex, breakers space
+    separated.
+
+    Columns appear as frame kinds do, so rows go to a temporary file first and the header is
+    written at the end; a block of columns is formatted once per packet, not cell by cell."""
+
+    def __init__(self, path: str, team_map: TeamMap | None = None, prefix: str = "ifi") -> None:
+        self.path = path
+        self.team_map = team_map
+        self.prefix = prefix
+        self.rows = 0
+        try:
+            self._body = tempfile.TemporaryFile("w+", newline="",
+                                                dir=os.path.dirname(path) or ".")
+        except OSError as e:
+            raise ExportError(f"cannot write {path}: {e.strerror}") from None
+        self._columns: list[str] = []
+        self._blocks: dict[tuple[int, str], int] = {}  # -> index in _cells
+        self._cells: list[str] = []  # each block's latest row segment
+
+    def _block(self, key: tuple[int, str], names: list[str]) -> int:
+        i = self._blocks.get(key)
+        if i is None:
+            i = self._blocks[key] = len(self._cells)
+            self._columns.extend(names)
+            self._cells.append(",".join([""] * len(names)))
+        return i
+
+    def write(self, frame: Frame) -> None:
+        kind = frame.FRAME
+        base = topic_base(self.prefix, frame.team, kind)
+        i = self._blocks.get((frame.team, kind))
+        if i is None:
+            i = self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]])
+        self._cells[i] = ",".join([_cell(v) for v in values(frame)])
+        if self.team_map is not None:
+            pairs = self.team_map.pairs(frame)
+            if pairs:
+                key = (frame.team, "named:" + kind)
+                j = self._blocks.get(key)
+                if j is None:
+                    nbase = f"/{self.prefix}/{frame.team}/named"
+                    j = self._block(key, [f"{nbase}/{e.key}" for e, _ in pairs])
+                self._cells[j] = ",".join([_csv_text(_cell(named_scalar(e, v)))
+                                           for e, v in pairs])
+        t = frame_time_ns(frame)
+        # Each row starts with how many columns existed when it was written (for the padding).
+        self._body.write(f"{len(self._columns)}|{t // 1_000_000_000}."
+                         f"{t % 1_000_000_000 // 1000:06d}," + ",".join(self._cells) + "\n")
+        self.rows += 1
+
+    def close(self) -> None:
+        try:
+            with open(self.path, "w", newline="") as out:
+                csv.writer(out, lineterminator="\n").writerow(["Timestamp", *self._columns])
+                self._body.seek(0)
+                total = len(self._columns)
+                for line in self._body:
+                    # Rows written before a later block appeared lack its columns: pad them.
+                    have, _, row = line.partition("|")
+                    if int(have) < total:
+                        row = row[:-1] + "," * (total - int(have)) + "\n"
+                    out.write(row)
+        finally:
+            self._body.close()
+
+    @property
+    def paths(self) -> list[str]:
+        return [self.path]
+
+
+def _csv_text(text: str) -> str:
+    """A label as a CSV cell (labels may hold commas or quotes)."""
+    if any(c in text for c in ',"\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+class JsonlNamed:
+    """JSON lines as ``decode`` writes them, each frame with its named values added as
+    ``"named": [...]`` (the form of ``<prefix>/<team>/named`` in an MCAP file)."""
+
+    def __init__(self, path: str | None, team_map: TeamMap | None) -> None:
+        import sys
+
+        self.team_map = team_map
+        self._own = path is not None
+        try:
+            self._out = open(path, "wb") if path else sys.stdout.buffer
+        except OSError as e:
+            raise ExportError(f"cannot write {path}: {e.strerror}") from None
+        self.paths = [path] if path else []
+
+    def write(self, frame: Frame) -> None:
+        line = json_line(frame)
+        if self.team_map is not None:
+            named = json.dumps([v.to_dict() for v in self.team_map.named(frame)],
+                               separators=(",", ":")).encode()
+            line = line[:-1] + b',"named":' + named + b"}"
+        self._out.write(line + b"\n")
+
+    def close(self) -> None:
+        if self._own:
+            self._out.close()
+        else:
+            self._out.flush()

@@ -37,6 +37,7 @@ from ifi_client.client.session import (
 from ifi_client.protocol import keys
 from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, Health, RawPacket
+from ifi_client.protocol.names import MapError, TeamMap, load_map
 from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
@@ -114,11 +115,16 @@ def add_serve_parser(sub: Any) -> None:
                    help="start a new recording file past this size (default 64)")
     p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default 15.64/256)")
+    p.add_argument("--map", metavar="FILE",
+                   help="the team's map (TOML: names, units, scales for its bytes), published "
+                        "on <prefix>/<team>/map for every team seen")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     add_session_arguments(p)
 
 
 class Gateway:
+    team_map: TeamMap | None = None  # serve --map: published once per team seen
+
     def __init__(self, source: Source, decoder: StreamDecoder, publisher: Publisher,
                  recorder: RecordingWriter | None, stop: threading.Event,
                  exit_at_end: bool = False) -> None:
@@ -182,6 +188,9 @@ class Gateway:
             elif isinstance(item, SyncAcquired):
                 if item.team not in self.teams_seen:
                     log.info("in sync: team %d", item.team)
+                    if self.team_map is not None:  # cached like every key, for late joiners
+                        self.publisher.put(keys.map_key(self.prefix, item.team),
+                                           self.team_map.to_msgpack(), live=False)
                 self.teams_seen.add(item.team)
             elif isinstance(item, TeamChanged):
                 log.info("team changed from %d to %d", item.old, item.new)
@@ -262,8 +271,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         options = options_from_args(args, timestamping=True)
         options.to_config()  # a broken config is a start-up error, before anything opens
+        team_map = load_map(args.map) if args.map else None  # whole, or not at all
         source = _make_source(args, stop)
-    except (SessionConfigError, SourceError) as e:
+    except (SessionConfigError, SourceError, MapError) as e:
         raise UsageError(str(e)) from None
     name = args.name or default_name(source)
     publisher = Publisher(options, args.prefix, name, stop)
@@ -283,6 +293,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                       battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
+    gw.team_map = team_map
 
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()

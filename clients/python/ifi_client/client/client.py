@@ -25,9 +25,18 @@ import zenoh.ext
 from ifi_client.client.session import SessionConfigError, SessionOptions
 from ifi_client.protocol import keys
 from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
-from ifi_client.protocol.messages import Health, Message, MessageError, decode_message
+from ifi_client.protocol.messages import (
+    Frame,
+    Health,
+    Message,
+    MessageError,
+    decode_message,
+)
+from ifi_client.protocol.names import MapError, NamedValue, TeamMap, map_from_payload
 
 DEFAULT_QUEUE = 1024
+#: Teams whose maps a client keeps: the table an outsider could otherwise grow.
+MAX_MAPS = 16
 
 
 class Subscription:
@@ -137,7 +146,7 @@ class Client:
                 sub.errors += 1
                 sub.last_error = f"not a telemetry key: {key!r}"
                 return
-            if frame == "*" and parsed.kind == keys.RAW:
+            if frame == "*" and parsed.kind in (keys.RAW, keys.MAP):
                 return
             try:
                 msg = decode_message(sample.payload.to_bytes(), parsed.kind)
@@ -208,6 +217,67 @@ class Client:
 
         sub._sub = zenoh.ext.declare_advanced_subscriber(
             self.session, keys.health_key(self.prefix, name), on_sample,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+        self._subs.append(sub)
+        return sub
+
+    # -- the team's map --------------------------------------------------------------------------
+
+    _map_override: TeamMap | None = None
+    _received_maps: dict[int, TeamMap] | None = None
+
+    def set_map(self, team_map: TeamMap | None) -> None:
+        """Use this map for every team (a tool's ``--map FILE``), over any map received."""
+        self._map_override = team_map
+
+    def map_for(self, team: int) -> TeamMap | None:
+        """The map that names ``team``'s values: the override, else the one its gateway
+        published (once ``follow_maps`` has received it), else None."""
+        if self._map_override is not None:
+            return self._map_override
+        return (self._received_maps or {}).get(team)
+
+    def named(self, frame: Frame) -> list[NamedValue]:
+        """The frame's named values by its team's map, in canonical order; empty without a
+        map."""
+        m = self.map_for(frame.team)
+        return m.named(frame) if m is not None else []
+
+    def follow_maps(self, team: int | str = "*",
+                    callback: Callable[[int, TeamMap], Any] | None = None) -> Subscription:
+        """Receive the maps gateways publish on ``<prefix>/<team>/map`` (the cached one at
+        once), so that ``named`` uses them. Each is checked as hostile input (size, msgpack,
+        every rule of the schema); a bad one is counted in the subscription's ``errors`` and
+        changes nothing. At most MAX_MAPS teams are kept."""
+        sub = Subscription(1)
+        if self._received_maps is None:
+            self._received_maps = {}
+        store = self._received_maps
+        prefix = self.prefix
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            parsed = keys.parse_key(prefix, key)
+            if not isinstance(parsed, FrameKey) or parsed.kind != keys.MAP:
+                sub.errors += 1
+                sub.last_error = f"not a map key: {key[:100]!r}"
+                return
+            try:
+                m = map_from_payload(sample.payload.to_bytes())
+            except MapError as e:
+                sub.errors += 1
+                sub.last_error = f"{key}: {e}"
+                return
+            if parsed.team not in store and len(store) >= MAX_MAPS:
+                sub.errors += 1
+                sub.last_error = f"{key}: more than {MAX_MAPS} teams' maps; ignored"
+                return
+            store[parsed.team] = m
+            if callback is not None:
+                callback(parsed.team, m)
+
+        sub._sub = zenoh.ext.declare_advanced_subscriber(
+            self.session, keys.map_key(self.prefix, team), on_sample,
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
         self._subs.append(sub)
         return sub

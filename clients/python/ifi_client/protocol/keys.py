@@ -1,6 +1,7 @@
 """Key expressions: the one place that builds and parses them.
 
     <prefix>/<team>/<kind>           kind: oi, legacy, extended, status, raw
+    <prefix>/<team>/map              the team's map (names for its bytes), cached
     <prefix>/gateway/<name>/health   once a second per gateway
     <prefix>/gateway/<name>          the gateway's liveliness token
 
@@ -18,6 +19,9 @@ from ifi_client.protocol.messages import FRAME_KINDS
 DEFAULT_PREFIX = "ifi"
 RAW = "raw"
 KINDS = (*FRAME_KINDS, RAW)
+MAP = "map"
+#: Every per-team kind: what ``subscribe`` delivers (KINDS), then the team's map.
+TEAM_KINDS = (*KINDS, MAP)
 GATEWAY = "gateway"
 HEALTH = "health"
 ANY = "*"
@@ -57,6 +61,11 @@ def frame_key(prefix: str, kind: str, team: int | str = ANY) -> str:
     return f"{prefix}/{team}/{kind}"
 
 
+def map_key(prefix: str, team: int | str = ANY) -> str:
+    """``<prefix>/<team>/map``, where a gateway given ``--map`` publishes the team's map."""
+    return frame_key(prefix, ANY, team)[:-1] + MAP
+
+
 def health_key(prefix: str, name: str = ANY) -> str:
     return f"{prefix}/{GATEWAY}/{name}/{HEALTH}"
 
@@ -67,7 +76,7 @@ def token_key(prefix: str, name: str = ANY) -> str:
 
 @dataclass(frozen=True, slots=True)
 class FrameKey:
-    """A parsed ``<prefix>/<team>/<kind>``."""
+    """A parsed ``<prefix>/<team>/<kind>`` (``kind`` may be ``map``)."""
 
     team: int
     kind: str
@@ -95,7 +104,7 @@ def parse_key(prefix: str, key: str) -> FrameKey | GatewayKey | None:
     if len(rest) != 2:
         return None
     team_text, kind = rest
-    if kind not in KINDS or not _is_team(team_text):
+    if kind not in TEAM_KINDS or not _is_team(team_text):
         return None
     return FrameKey(int(team_text), kind)
 

@@ -382,15 +382,14 @@ class AdvantageScopeCsv:
             i = self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]])
         self._cells[i] = ",".join([_cell(v) for v in values(frame)])
         if self.team_map is not None:
-            pairs = self.team_map.pairs(frame)
-            if pairs:
-                key = (frame.team, "named:" + kind)
+            # One column per named value, whichever frame kinds carry it (user byte 2 and
+            # the relays are in all three RC frames).
+            for e, v in self.team_map.pairs(frame):
+                key = (frame.team, "named/" + e.key)
                 j = self._blocks.get(key)
                 if j is None:
-                    nbase = f"/{self.prefix}/{frame.team}/named"
-                    j = self._block(key, [f"{nbase}/{e.key}" for e, _ in pairs])
-                self._cells[j] = ",".join([_csv_text(_cell(named_scalar(e, v)))
-                                           for e, v in pairs])
+                    j = self._block(key, [f"/{self.prefix}/{frame.team}/named/{e.key}"])
+                self._cells[j] = _csv_text(_cell(named_scalar(e, v)))
         t = frame_time_ns(frame)
         # Each row starts with how many columns existed when it was written (for the padding).
         self._body.write(f"{len(self._columns)}|{t // 1_000_000_000}."

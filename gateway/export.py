@@ -63,6 +63,11 @@ def flatten(d: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+# Positions (after the leading frame kind) of the cells that are not printed as they are.
+_FIX = {kind: tuple(i + 1 for i, (_, t) in enumerate(fs) if t in (BOOLEAN, RAW, INT_ARRAY))
+        for kind, fs in FIELDS.items()}
+
+
 class CsvFiles:
     """One CSV file per frame type, opened on first use: ``<prefix>-<frame>.csv``. With a
     map, the frame's named values follow its fields, as ``named/<group>/<name>`` columns."""
@@ -77,17 +82,32 @@ class CsvFiles:
         return [f.name for f, _ in self._files.values()]
 
     def write(self, frame: Frame) -> None:
-        row = flatten(json_dict(frame))
-        if self.team_map is not None:
-            for e, v in self.team_map.pairs(frame):
-                row[f"named/{e.key}"] = named_scalar(e, v)
         entry = self._files.get(frame.FRAME)
         if entry is None:
+            row = flatten(json_dict(frame))
+            if self.team_map is not None:
+                for e, v in self.team_map.pairs(frame):
+                    row[f"named/{e.key}"] = named_scalar(e, v)
             fh = open(f"{self.prefix}-{frame.FRAME}.csv", "w", newline="")
-            writer = csv.DictWriter(fh, fieldnames=list(row))
-            writer.writeheader()
+            writer = csv.writer(fh, lineterminator="\r\n")
+            writer.writerow(list(row))
             entry = self._files[frame.FRAME] = (fh, writer)
-        entry[1].writerow(row)
+            fast = self._row(frame)
+            # The fast row must be the flattened message's, cell for cell.
+            assert [str(c) for c in fast] == [str(c) for c in row.values()], frame.FRAME
+        entry[1].writerow(self._row(frame))
+
+    def _row(self, frame: Frame) -> list[Any]:
+        """``flatten(json_dict(frame))``'s values (plus named values) from ``fields.values``:
+        booleans as 0/1, breakers space separated, the packet in hex."""
+        row: list[Any] = [frame.FRAME, *values(frame)]
+        for i in _FIX[frame.FRAME]:
+            v = row[i]
+            row[i] = int(v) if v is True or v is False else (
+                v.hex() if isinstance(v, bytes) else " ".join(map(str, v)))
+        if self.team_map is not None:
+            row.extend(named_scalar(e, v) for e, v in self.team_map.pairs(frame))
+        return row
 
     def close(self) -> None:
         for fh, _ in self._files.values():
@@ -134,6 +154,11 @@ def _need(module: str, extra: str) -> Any:
                           f"'ifi-gateway[{extra}]'") from None
 
 
+# DataLogWriter called from Python stalls for good once its buffers fill (seen with
+# robotpy-wpiutil 2026.2: ~75,000 small records, about 1 MB, without a flush); flushing every
+# 8192 records (at most ~60 bytes each) keeps well below that.
+WPILOG_FLUSH_RECORDS = 8192
+
 _WPILOG_TYPES = {INT: "int64", DOUBLE: "double", BOOLEAN: "boolean", RAW: "raw",
                  INT_ARRAY: "int64[]", "string": "string"}
 
@@ -159,6 +184,7 @@ class WpilogFile:
         self.team_map = team_map
         self.prefix = prefix
         self.records = 0
+        self._flushed = 0
         # (team, kind) -> (append functions, entry ids, last values)
         self._blocks: dict[tuple[int, str], list[Any]] = {}
         self._named: dict[tuple[int, str], list[Any]] = {}
@@ -200,6 +226,9 @@ class WpilogFile:
         block[2] = vals
         if self.team_map is not None:
             self._write_named(frame, t_us)
+        if self.records - self._flushed >= WPILOG_FLUSH_RECORDS:
+            self.log.flush()
+            self._flushed = self.records
 
     def _write_named(self, frame: Frame, t_us: int) -> None:
         assert self.team_map is not None
@@ -311,13 +340,12 @@ class McapFile:
             publish_time=t, sequence=seq)
         self.messages += 2
         if self.team_map is not None:
-            named = self.team_map.named(frame)
-            if named:
-                msg = {"frame": frame.FRAME, "seq": frame.seq, "rx_time_ns": frame.rx_time_ns,
-                       "team": frame.team, "named": [v.to_dict() for v in named]}
-                add(self._channel(base + "named", "named"), log_time=t,
-                    data=json.dumps(msg, separators=(",", ":")).encode(), publish_time=t,
-                    sequence=seq)
+            if self.team_map.entries_for(frame.FRAME):
+                data = (b'{"frame":"%s","seq":%d,"rx_time_ns":%d,"team":%d,"named":'
+                        % (frame.FRAME.encode(), frame.seq, frame.rx_time_ns, frame.team)
+                        + self.team_map.named_json(frame) + b"}")
+                add(self._channel(base + "named", "named"), log_time=t, data=data,
+                    publish_time=t, sequence=seq)
                 self.messages += 1
 
     def close(self) -> None:
@@ -380,7 +408,10 @@ class AdvantageScopeCsv:
         i = self._blocks.get((frame.team, kind))
         if i is None:
             i = self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]])
-        self._cells[i] = ",".join([_cell(v) for v in values(frame)])
+        cells = list(map(str, vals := values(frame)))
+        for k in _FIX[kind]:  # booleans, the packet, the breakers (positions in FIELDS + 1)
+            cells[k - 1] = _cell(vals[k - 1])
+        self._cells[i] = ",".join(cells)
         if self.team_map is not None:
             # One column per named value, whichever frame kinds carry it (user byte 2 and
             # the relays are in all three RC frames).
@@ -441,9 +472,7 @@ class JsonlNamed:
     def write(self, frame: Frame) -> None:
         line = json_line(frame)
         if self.team_map is not None:
-            named = json.dumps([v.to_dict() for v in self.team_map.named(frame)],
-                               separators=(",", ":")).encode()
-            line = line[:-1] + b',"named":' + named + b"}"
+            line = line[:-1] + b',"named":' + self.team_map.named_json(frame) + b"}"
         self._out.write(line + b"\n")
 
     def close(self) -> None:

@@ -287,3 +287,16 @@ def test_a_missing_extra_is_one_line(monkeypatch, tmp_path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["ifi-gateway: error: this format needs the 'wpilog' extra: "
                    "pip install 'ifi-gateway[wpilog]'"]
+
+
+@pytest.mark.timeout(120)
+def test_a_long_wpilog_does_not_stall_the_writer(tmp_path) -> None:
+    # DataLogWriter stalled for good past ~1 MB of unflushed records; the writer flushes.
+    capture = tmp_path / "long.bin"
+    capture.write_bytes(Simulator(source="rc", team=1234).stream(15_000))
+    out = tmp_path / "long.wpilog"
+    run_decode(str(capture), "--format", "wpilog", "-o", str(out))
+    _, records = read_wpilog(out)
+    assert sum(len(r) for r in records.values()) > 100_000
+    assert sum(len(records[f"/ifi/1234/{k}/seq"]) for k in ("legacy", "extended",
+                                                            "status")) == 15_000

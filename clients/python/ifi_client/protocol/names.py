@@ -31,6 +31,7 @@ the same table), never in the map's order, so both languages give the same list.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import sys
@@ -277,8 +278,8 @@ class TeamMap:
             seen[e.key] = e.source
         self.doc: dict[str, Any] = doc
         self.entries: tuple[Entry, ...] = tuple(ordered)
-        self._by_frame: dict[str, tuple[tuple[Entry, Getter], ...]] = {
-            kind: tuple((e, SOURCES[e.source][1][kind]) for e in ordered
+        self._by_frame: dict[str, tuple[tuple[Entry, Getter, dict], ...]] = {
+            kind: tuple((e, SOURCES[e.source][1][kind], {}) for e in ordered
                         if kind in SOURCES[e.source][1])
             for kind in ("oi", "legacy", "extended", "status")
         }
@@ -293,16 +294,39 @@ class TeamMap:
 
     def entries_for(self, frame_kind: str) -> tuple[Entry, ...]:
         """The entries a frame kind carries, in canonical order."""
-        return tuple(e for e, _ in self._by_frame.get(frame_kind, ()))
+        return tuple(e for e, _, _ in self._by_frame.get(frame_kind, ()))
+
+    # A source takes at most 256 raw values, so each entry's conversions are kept once made
+    # (the exports convert an hour of packets): the cache is bounded by the map itself.
+
+    def _value(self, e: Entry, cache: dict, raw: int | bool) -> NamedValue:
+        v = cache.get(raw)
+        if v is None:
+            v = cache[raw] = e.convert(raw)
+        return v
 
     def pairs(self, frame: Frame) -> list[tuple[Entry, NamedValue]]:
         """Each named value of the frame with the entry that made it."""
-        return [(e, e.convert(get(frame))) for e, get in self._by_frame.get(frame.FRAME, ())]
+        return [(e, self._value(e, c, get(frame)))
+                for e, get, c in self._by_frame.get(frame.FRAME, ())]
 
     def named(self, frame: Frame) -> list[NamedValue]:
         """The frame's named values, in canonical order (empty for a frame the map does not
         touch)."""
-        return [e.convert(get(frame)) for e, get in self._by_frame.get(frame.FRAME, ())]
+        return [self._value(e, c, get(frame)) for e, get, c in self._by_frame.get(frame.FRAME, ())]
+
+    def named_json(self, frame: Frame) -> bytes:
+        """``json.dumps([v.to_dict() for v in named(frame)])``, compact, from a cache."""
+        out = []
+        for e, get, c in self._by_frame.get(frame.FRAME, ()):
+            raw = get(frame)
+            key = ("json", raw)
+            text = c.get(key)
+            if text is None:
+                text = c[key] = json.dumps(self._value(e, c, raw).to_dict(),
+                                           separators=(",", ":"))
+            out.append(text)
+        return ("[" + ",".join(out) + "]").encode()
 
     def to_msgpack(self) -> bytes:
         return msgpack.packb(self.doc, use_bin_type=True)

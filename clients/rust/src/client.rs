@@ -16,6 +16,7 @@ use zenoh::sample::Sample;
 use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig};
 
 use crate::messages::{FrameKind, Health, Kind, Message};
+use crate::names::TeamMap;
 use crate::Error;
 
 const QUEUE: usize = 1024;
@@ -309,6 +310,26 @@ impl Client {
     pub async fn latest(&self, kind: FrameKind, team: u16) -> Result<Option<Message>, Error> {
         let key = format!("{}/{}/{}", self.prefix, team, kind.as_str());
         self.query_one(&key, Kind::Frame(kind)).await
+    }
+
+    /// The team's map, as its gateway publishes it on `<prefix>/<team>/map` (`serve --map`),
+    /// checked as hostile input (size, msgpack, every rule); None if no gateway answered.
+    pub async fn map(&self, team: u16) -> Result<Option<TeamMap>, Error> {
+        let key = format!("{}/{}/map", self.prefix, team);
+        let replies = self
+            .session
+            .get(&key)
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(zerr("get"))?;
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                return TeamMap::from_msgpack(&sample.payload().to_bytes())
+                    .map(Some)
+                    .map_err(Error::Map);
+            }
+        }
+        Ok(None)
     }
 
     /// The latest health message of a gateway (`"*"` for any).

@@ -6,6 +6,7 @@
 //! - [`stream`]: the streaming decoder for byte streams in any pieces, the Python gateway's
 //!   twin (sync, resync, mode detection, counters).
 //! - [`client`]: subscribe, query and list gateways over Zenoh.
+//! - [`names`]: the team's map (names, units, scales for its bytes) and a frame's named values.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), ifi_client::Error> {
@@ -21,6 +22,7 @@
 pub mod client;
 pub mod decode;
 pub mod messages;
+pub mod names;
 pub mod stream;
 
 pub use client::{Client, ClientOptions, Subscription, Topic};
@@ -29,6 +31,7 @@ pub use messages::{
     AuxFlags, ExtendedFrame, Frame, FrameKind, Health, JoystickPort, Kind, Leds, LegacyFrame,
     Message, OiFrame, PacketCounts, RawPacket, StatusFrame,
 };
+pub use names::{MapError, NamedValue, TeamMap};
 pub use stream::{Event, Mode, StreamDecoder};
 
 /// What failed, and on which value.
@@ -57,6 +60,8 @@ pub enum Error {
     Config { reason: String },
     /// A Zenoh operation that failed.
     Zenoh { op: &'static str, reason: String },
+    /// A team map that breaks the rules of `schemas/map.schema.json`.
+    Map(names::MapError),
 }
 
 impl std::fmt::Display for Error {
@@ -74,6 +79,7 @@ impl std::fmt::Display for Error {
             Error::Packet(e) => write!(f, "{e}"),
             Error::Config { reason } => write!(f, "bad session options: {reason}"),
             Error::Zenoh { op, reason } => write!(f, "zenoh {op}: {reason}"),
+            Error::Map(e) => write!(f, "bad team map: {e}"),
         }
     }
 }

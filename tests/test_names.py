@@ -198,3 +198,57 @@ def test_cli_refuses_a_bad_map_in_one_line(tmp_path: Path, command: list[str]) -
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
     assert "entry user_byte1: scale must be a finite number" in lines[0]
+
+
+@pytest.mark.e2e
+def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path: Path) -> None:
+    import threading
+
+    import zenoh
+    from gwutil import GatewayProc, client, free_port, serve_args, wait_for
+
+    from ifi_client.protocol.messages import Frame
+
+    robot = tmp_path / "robot.toml"
+    robot.write_text(VALID[0]["toml"])
+    port = free_port()
+    gw = GatewayProc(serve_args("--simulate", "--map", str(robot), port=port),
+                     tmp_path / "gw.log")
+    try:
+        with client(port) as early:
+            wait_for(lambda: "test-gw" in early.gateways(timeout=0.5), what="the gateway")
+            wait_for(lambda: early.latest("status", 1234, timeout=0.5), what="a frame")
+        with client(port) as c:  # joins after the map was published: gets it from the cache
+            got: list[tuple[int, object]] = []
+            lock = threading.Lock()
+
+            def on_map(team: int, m: object) -> None:
+                with lock:
+                    got.append((team, m))
+
+            maps = c.follow_maps(callback=on_map)
+            wait_for(lambda: got, what="the cached map")
+            assert got[0] == (1234, load_map(str(robot)))
+            frames = c.subscribe("*", team=1234)
+            f = wait_for(lambda: next((m for m in [frames.get(0.2)] if isinstance(m, Frame)),
+                                      None), what="a frame")
+            assert c.named(f) == load_map(str(robot)).named(f) and c.named(f)
+            # Someone else publishes garbage on the map key: refused, counted, nothing changes.
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            with zenoh.open(conf) as evil:
+                key = keys.map_key("ifi", 1234)
+                for payload in (b"\xc1", msgpack.packb({"pwm1": {"name": "bad name"}}),
+                                b"\x00" * (MAX_MAP_BYTES + 10)):
+                    evil.put(key, payload)
+                wait_for(lambda: maps.errors >= 3, what="three refused maps")
+            assert "entry pwm1" in maps.last_error or "more than" in maps.last_error
+            assert c.map_for(1234) == load_map(str(robot))
+            assert frames.errors == 0, frames.last_error  # "*" never mistakes the map for a frame
+            override = map_from_toml('[pwm1]\nname = "only"\n')
+            c.set_map(override)
+            assert c.map_for(1234) is override
+    finally:
+        gw.stop()

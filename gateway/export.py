@@ -393,6 +393,8 @@ class AdvantageScopeCsv:
         self._columns: list[str] = []
         self._blocks: dict[tuple[int, str], int] = {}  # -> index in _cells
         self._cells: list[str] = []  # each block's latest row segment
+        self._named_slots: dict[tuple[int, str], list[int]] = {}
+        self._texts: dict[int, str] = {}
 
     def _block(self, key: tuple[int, str], names: list[str]) -> int:
         i = self._blocks.get(key)
@@ -415,12 +417,21 @@ class AdvantageScopeCsv:
         if self.team_map is not None:
             # One column per named value, whichever frame kinds carry it (user byte 2 and
             # the relays are in all three RC frames).
-            for e, v in self.team_map.pairs(frame):
-                key = (frame.team, "named/" + e.key)
-                j = self._blocks.get(key)
-                if j is None:
-                    j = self._block(key, [f"/{self.prefix}/{frame.team}/named/{e.key}"])
-                self._cells[j] = _csv_text(_cell(named_scalar(e, v)))
+            pairs = self.team_map.pairs(frame)
+            slots = self._named_slots.get((frame.team, kind))
+            if slots is None:
+                slots = self._named_slots[(frame.team, kind)] = [
+                    self._block((frame.team, "named/" + e.key),
+                                [f"/{self.prefix}/{frame.team}/named/{e.key}"])
+                    for e, _ in pairs]
+            texts = self._texts
+            cells = self._cells
+            for j, (e, v) in zip(slots, pairs):
+                # The map keeps each NamedValue it made, so its id names it for good.
+                text = texts.get(id(v))
+                if text is None:
+                    text = texts[id(v)] = _csv_text(_cell(named_scalar(e, v)))
+                cells[j] = text
         t = frame_time_ns(frame)
         # Each row starts with how many columns existed when it was written (for the padding).
         self._body.write(f"{len(self._columns)}|{t // 1_000_000_000}."

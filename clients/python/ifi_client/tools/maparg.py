@@ -39,3 +39,27 @@ def use_maps(client: Any, team_map: TeamMap | None, team: int | str = "*") -> No
         client.set_map(team_map)
     else:
         client.follow_maps(team)
+
+
+def named_lines(client: Any, frames: Any) -> list[str]:
+    """The watch view's block: the named values of the latest frames, one line per group.
+    Names, units and labels passed the map's rules (letters, digits, ``_``; printable text
+    without control characters), so they are safe on a terminal."""
+    groups: dict[str, list[str]] = {}
+    seen: set[str] = set()
+    for frame in frames:
+        for v in client.named(frame):
+            if v.key not in seen:
+                seen.add(v.key)
+                groups.setdefault(v.group, []).append(f"{v.name} {v.text}")
+    if not groups:
+        return []
+    lines = [""]
+    for group in sorted(groups):
+        lines.append(f"{group or 'named'}: " + "  ".join(groups[group]))
+    return lines
+
+
+def named_payload(client: Any, frame: Any) -> list[dict[str, Any]]:
+    """A frame's named values as the web snapshot carries them (``NamedValue.to_dict``)."""
+    return [v.to_dict() for v in client.named(frame)]

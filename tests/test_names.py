@@ -252,3 +252,75 @@ def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path:
             assert c.map_for(1234) is override
     finally:
         gw.stop()
+
+
+def test_watch_view_block_groups_named_values() -> None:
+    from types import SimpleNamespace
+
+    from ifi_client.tools.maparg import named_lines
+
+    m = map_from_toml(VALID[0]["toml"])
+    ext = frame("extended", {16: 0xC8, 5: 1})
+    st = frame("status", {16: 200, 22: 3})
+    lines = named_lines(SimpleNamespace(named=m.named), [ext, st])
+    assert lines[0] == ""
+    assert "arm: arm_angle -174 deg" in lines
+    assert "auto: auto_step drive out" in lines  # the first frame carrying a key wins
+    named = next(line for line in lines if line.startswith("named: "))
+    assert "main_battery 12.94 V" in named and "master_error bad SPI mode" in named
+    assert named_lines(SimpleNamespace(named=lambda f: []), [ext]) == []
+
+
+@pytest.mark.e2e
+def test_web_page_shows_named_values_beside_raw_ones(tmp_path: Path) -> None:
+    import shutil
+
+    from gwutil import ENV, GatewayProc, ep, free_port, wait_for
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+
+    chromium = shutil.which("chromium") or "/usr/bin/chromium"
+    driver_path = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+    assert Path(chromium).exists() and Path(driver_path).exists(), "chromium is needed"
+    robot = tmp_path / "robot.toml"
+    robot.write_text(VALID[0]["toml"])
+    zport, http = free_port(), free_port()
+    gw = GatewayProc(serve_args_map(robot, zport), tmp_path / "gw.log")
+    web = None
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                 "--disable-background-networking", f"--user-data-dir={tmp_path / 'c'}"):
+        opts.add_argument(flag)
+    browser = webdriver.Chrome(service=Service(driver_path), options=opts)
+    try:
+        web = subprocess.Popen([sys.executable, "-m", "ifi_client.tools.web", "--bind",
+                                f"127.0.0.1:{http}", "--mode", "client", "--connect",
+                                ep(zport), "--no-multicast"], env=ENV, stderr=subprocess.PIPE,
+                               text=True)
+        assert web.stderr is not None and "dashboard on" in web.stderr.readline()
+        browser.get(f"http://127.0.0.1:{http}/")
+
+        def row(key: str) -> list[str]:
+            cells = browser.find_elements(By.CSS_SELECTOR, f'#named tr[data-key="{key}"] > *')
+            return [c.text for c in cells]
+
+        wait_for(lambda: len(row("arm/arm_angle")) == 3 and row("arm/arm_angle")[1],
+                 timeout=30, what="the named-values table")
+        arm = row("arm/arm_angle")
+        assert arm[1].endswith(" deg") and arm[2].startswith("raw ")
+        assert row("main_battery")[1].endswith(" V")
+        assert browser.find_element(By.ID, "main-volts").text != "-"  # raw values stay
+    finally:
+        browser.quit()
+        if web is not None:
+            web.terminate()
+            web.wait(timeout=10)
+        gw.stop()
+
+
+def serve_args_map(robot: Path, port: int) -> list[str]:
+    from gwutil import serve_args
+
+    return serve_args("--simulate", "--map", str(robot), port=port)

@@ -26,6 +26,7 @@ from ifi_client.protocol.messages import (
     StatusFrame,
     json_dict,
 )
+from ifi_client.tools.maparg import add_map_argument, load_map_arg, named_lines, use_maps
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
@@ -54,6 +55,8 @@ def led(on: bool, colour: str) -> str:
 
 
 class View:
+    named_from: Client | None = None  # where named values come from (the team's map)
+
     def __init__(self) -> None:
         self.latest: dict[str, Frame] = {}
         self.health: Health | None = None
@@ -137,6 +140,8 @@ class View:
             lines.append(f"user bytes {list(ext.user_bytes)}  breakers tripped "
                          f"{list(ext.breakers_tripped) or 'none'}"
                          + ("  \x1b[41;97m BREAKER \x1b[0m" if ext.breaker_alarm else ""))
+        if self.named_from is not None:  # the map's named values, beside the raw ones
+            lines += named_lines(self.named_from, latest.values())
         return lines
 
 
@@ -148,12 +153,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="with --json: which messages (default every frame kind)")
     ap.add_argument("--count", type=int, default=0, help="with --json: stop after N messages")
     add_tool_arguments(ap)
+    add_map_argument(ap)
     args = ap.parse_args(argv)
+    team_map = load_map_arg("ifi-watch", args)
     client = client_for_tool("ifi-watch", args)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
+        use_maps(client, team_map, args.team)
         return _run_json(client, args, stop) if args.json else _run_view(client, args, stop)
     finally:
         client.close()
@@ -180,6 +188,7 @@ def _run_json(client: Client, args: argparse.Namespace, stop: threading.Event) -
 
 def _run_view(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:
     view = View()
+    view.named_from = client
     client.subscribe("*", team=args.team, callback=view.on_frame)
     client.subscribe_health(view.on_health)
     out = sys.stdout

@@ -26,6 +26,7 @@ from aiohttp import web
 from ifi_client.client import Client, TeamFollower, client_for_tool
 from ifi_client.client.session import add_tool_arguments
 from ifi_client.protocol.messages import Frame, Health, StatusFrame, json_dict
+from ifi_client.tools.maparg import add_map_argument, load_map_arg, named_payload, use_maps
 
 STATIC = Path(__file__).with_name("static")
 BATTERY_HISTORY_S = 300.0
@@ -33,6 +34,8 @@ BATTERY_HISTORY_S = 300.0
 
 class Hub:
     """The latest state, and the pages listening to it. Runs on the event loop thread."""
+
+    named_from: Client | None = None  # where named values come from (the team's map)
 
     def __init__(self) -> None:
         self.latest: dict[str, dict[str, Any]] = {}
@@ -63,6 +66,8 @@ class Hub:
         key = msg.FRAME
         payload = json_dict(msg)
         payload["server_time_ms"] = time.time() * 1000
+        if self.named_from is not None:  # the map's named values, beside the raw fields
+            payload["named"] = named_payload(self.named_from, msg)
         if isinstance(msg, StatusFrame):
             now = time.time()
             self.battery.append((now, msg.main_battery_volts, msg.backup_battery_volts))
@@ -140,6 +145,7 @@ def _bind(text: str) -> tuple[str, int]:
 async def serve(args: argparse.Namespace, client: Client) -> None:
     loop = asyncio.get_running_loop()
     hub = Hub()
+    hub.named_from = client
 
     def from_zenoh(handler):
         return lambda msg: loop.call_soon_threadsafe(handler, msg)
@@ -171,9 +177,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="where to serve the page (default 127.0.0.1:8080; 0.0.0.0:8080 for "
                          "the whole network)")
     add_tool_arguments(ap)
+    add_map_argument(ap)
     args = ap.parse_args(argv)
+    team_map = load_map_arg("ifi-web", args)
     client = client_for_tool("ifi-web", args)
     try:
+        use_maps(client, team_map, args.team)
         asyncio.run(serve(args, client))
     except SystemExit as e:
         print(e, file=sys.stderr)

@@ -145,11 +145,40 @@ function drawPlot() {
   line(2, "#f5c518");
 }
 
+// The team map's named values (frames carry them as `named` when a map is known), one row
+// per key from the newest frame carrying it; text goes in through textContent only.
+const namedRows = new Map();
+function renderNamed() {
+  const frames = ["oi", "legacy", "extended", "status"].map((k) => latest[k])
+    .filter((m) => m && Array.isArray(m.named))
+    .sort((a, b) => a.server_time_ms - b.server_time_ms);
+  const values = new Map();
+  for (const m of frames) for (const v of m.named) values.set(v.key, v);
+  $("named-view").hidden = values.size === 0;
+  for (const [key, v] of values) {
+    let row = namedRows.get(key);
+    if (!row) {
+      row = document.createElement("tr");
+      for (let i = 0; i < 3; i++) row.appendChild(document.createElement(i ? "td" : "th"));
+      row.children[0].textContent = key;
+      row.dataset.key = key;
+      $("named").appendChild(row);
+      namedRows.set(key, row);
+    }
+    const shown = v.label !== null ? v.label
+      : (typeof v.value === "number" && !Number.isInteger(v.value) ? v.value.toFixed(3) : String(v.value))
+        + (v.unit ? ` ${v.unit}` : "");
+    row.children[1].textContent = shown;
+    row.children[2].textContent = `raw ${v.raw}`;
+  }
+}
+
 function render() {
   dirty = false;
   renderRc();
   renderOi();
   renderLink();
+  renderNamed();
 }
 
 function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(render); } }

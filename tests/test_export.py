@@ -102,15 +102,20 @@ def read_wpilog(path: Path) -> tuple[dict[str, dict], dict[str, list[tuple[int, 
     return info, records
 
 
-def check_wpilog(path: Path, frames: list[Frame], times_us: list[int]) -> None:
+def check_wpilog(path: Path, frames: list[Frame], times_us: list[int],
+                 kinds: tuple[str, ...] = ("legacy", "extended", "status")) -> None:
     info, records = read_wpilog(path)
-    assert info["/ifi/1234/status/main_battery_volts"] == {
-        "type": "double", "metadata": json.dumps({"unit": "V"})}
-    assert info["/ifi/1234/legacy/leds/relay1_red"]["type"] == "boolean"
-    assert info["/ifi/1234/extended/raw"]["type"] == "raw"
-    assert json.loads(info["/ifi/1234/named/arm/arm_angle"]["metadata"]) == {
-        "unit": "deg", "source": "user_byte1"}
-    assert info["/ifi/1234/named/auto/auto_step"]["type"] == "string"
+    if "status" in kinds:
+        assert info["/ifi/1234/status/main_battery_volts"] == {
+            "type": "double", "metadata": json.dumps({"unit": "V"})}
+        assert info["/ifi/1234/legacy/leds/relay1_red"]["type"] == "boolean"
+        assert info["/ifi/1234/extended/raw"]["type"] == "raw"
+        assert json.loads(info["/ifi/1234/named/arm/arm_angle"]["metadata"]) == {
+            "unit": "deg", "source": "user_byte1"}
+        assert info["/ifi/1234/named/auto/auto_step"]["type"] == "string"
+    else:
+        assert info["/ifi/1234/oi/ports/1/trigger"]["type"] == "boolean"
+        assert info["/ifi/1234/named/driver/throttle"]["type"] == "double"
     # Every value of every field at every packet: the latest record at that packet's time.
     by_name = {n: dict(r) for n, r in records.items()}
     current: dict[str, Any] = {}
@@ -136,8 +141,7 @@ def check_wpilog(path: Path, frames: list[Frame], times_us: list[int]) -> None:
             compared += 1
     assert compared > 40 * len(frames)
     # seq changes with every packet: one record each, at the packet's time.
-    seq_times = sorted(t for k in ("legacy", "extended", "status")
-                       for t, _ in records[f"/ifi/1234/{k}/seq"])
+    seq_times = sorted(t for k in kinds for t, _ in records[f"/ifi/1234/{k}/seq"])
     assert seq_times == sorted(times_us)
 
 
@@ -158,6 +162,23 @@ def test_wpilog_from_a_raw_capture_has_packet_period_times(inputs, tmp_path) -> 
     frames = frames_of(inputs["raw"])
     assert frames and all(f.rx_time_ns == 0 for f in frames)
     check_wpilog(out, frames, [(f.seq + 1) * PERIOD_NS // 1000 for f in frames])
+
+
+def test_wpilog_of_the_oi_stream(tmp_path) -> None:
+    capture = tmp_path / "oi.bin"
+    capture.write_bytes(Simulator(source="oi", team=1234).stream(120))
+    out = tmp_path / "oi.wpilog"
+    run_decode(str(capture), "--format", "wpilog", "--map", str(_map_file(tmp_path)),
+               "-o", str(out))
+    frames = frames_of(capture)
+    assert len(frames) >= 100 and {f.FRAME for f in frames} == {"oi"}
+    check_wpilog(out, frames, [(f.seq + 1) * PERIOD_NS // 1000 for f in frames], ("oi",))
+
+
+def _map_file(tmp_path: Path) -> Path:
+    p = tmp_path / "robot.toml"
+    p.write_text(ROBOT)
+    return p
 
 
 # -- MCAP ---------------------------------------------------------------------------------------
@@ -300,3 +321,24 @@ def test_a_long_wpilog_does_not_stall_the_writer(tmp_path) -> None:
     assert sum(len(r) for r in records.values()) > 100_000
     assert sum(len(records[f"/ifi/1234/{k}/seq"]) for k in ("legacy", "extended",
                                                             "status")) == 15_000
+
+
+def test_mcap_of_the_oi_stream_validates(tmp_path) -> None:
+    from mcap.reader import make_reader
+
+    capture = tmp_path / "oi.bin"
+    capture.write_bytes(Simulator(source="oi", team=1234).stream(60))
+    out = tmp_path / "oi.mcap"
+    run_decode(str(capture), "--format", "mcap", "--map", str(_map_file(tmp_path)),
+               "-o", str(out))
+    frames = frames_of(capture)
+    counts: dict[str, int] = {}
+    with open(out, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            body = json.loads(message.data)
+            errors = list(Draft202012Validator(json.loads(schema.data)).iter_errors(body))
+            assert not errors, (channel.topic, errors[0].message)
+            assert message.log_time == (body["seq"] + 1) * PERIOD_NS  # synthesized times
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    n = len(frames)
+    assert counts == {"ifi/1234/oi": n, "ifi/1234/raw": n, "ifi/1234/named": n}

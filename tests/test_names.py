@@ -155,6 +155,9 @@ def test_hostile_payloads_are_refused_whole() -> None:
         map_from_payload(b"\x80" * (MAX_MAP_BYTES + 1))
     with pytest.raises(MapError, match="not msgpack"):
         map_from_payload(b"\xc1")
+    for deep in (b"\x91" * 60_000 + b"\x00", b"\x81\xa1a" * 20_000 + b"\x00"):
+        with pytest.raises(MapError):  # nesting within the size bound: refused, no crash
+            map_from_payload(deep)
     with pytest.raises(MapError, match="table of entries"):
         map_from_payload(msgpack.packb([1, 2]))
     with pytest.raises(MapError):

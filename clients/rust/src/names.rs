@@ -19,6 +19,7 @@ const MAP_VERSION: i64 = 1;
 const MAX_UNIT: usize = 16;
 const MAX_LABEL: usize = 48;
 const MAX_NAME: usize = 48;
+const MAX_DEPTH: usize = 8;
 
 /// What kind of value a source gives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -526,7 +527,11 @@ impl TeamMap {
                 payload.len()
             )));
         }
-        let doc: Value = rmp_serde::from_slice(payload)
+        // A map is three levels deep (map, entry, labels): a deeper payload is refused before
+        // its nesting can exhaust the stack.
+        let mut de = rmp_serde::Deserializer::new(payload);
+        de.set_max_depth(MAX_DEPTH);
+        let doc: Value = serde::Deserialize::deserialize(&mut de)
             .map_err(|e| whole(format!("map payload is not msgpack: {e}")))?;
         TeamMap::from_json(&doc)
     }

@@ -79,6 +79,15 @@ fn hostile_payloads() {
         .reason
         .contains("more than"));
     assert!(TeamMap::from_msgpack(&[0xc1]).is_err());
+    // Deep nesting within the size bound is refused, not a stack overflow.
+    let mut deep = vec![0x91u8; 60_000];
+    deep.push(0);
+    assert!(TeamMap::from_msgpack(&deep).is_err());
+    let mut deep_maps: Vec<u8> = std::iter::repeat_n([0x81u8, 0xa1, b'a'], 20_000)
+        .flatten()
+        .collect();
+    deep_maps.push(0);
+    assert!(TeamMap::from_msgpack(&deep_maps).is_err());
     assert!(TeamMap::from_msgpack(&rmp_serde::to_vec(&vec![1, 2]).unwrap()).is_err());
 }
 

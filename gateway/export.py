@@ -68,6 +68,13 @@ _FIX = {kind: tuple(i + 1 for i, (_, t) in enumerate(fs) if t in (BOOLEAN, RAW, 
         for kind, fs in FIELDS.items()}
 
 
+# The same for AdvantageScope's table (positions in FIELDS), booleans apart.
+_BOOLS = {kind: tuple(i for i, (_, t) in enumerate(fs) if t == BOOLEAN)
+          for kind, fs in FIELDS.items()}
+_OTHERS = {kind: tuple(i for i, (_, t) in enumerate(fs) if t in (RAW, INT_ARRAY))
+           for kind, fs in FIELDS.items()}
+
+
 class CsvFiles:
     """One CSV file per frame type, opened on first use: ``<prefix>-<frame>.csv``. With a
     map, the frame's named values follow its fields, as ``named/<group>/<name>`` columns."""
@@ -411,8 +418,10 @@ class AdvantageScopeCsv:
         if i is None:
             i = self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]])
         cells = list(map(str, vals := values(frame)))
-        for k in _FIX[kind]:  # booleans, the packet, the breakers (positions in FIELDS + 1)
-            cells[k - 1] = _cell(vals[k - 1])
+        for k in _BOOLS[kind]:
+            cells[k] = "true" if vals[k] else "false"
+        for k in _OTHERS[kind]:  # the packet, the breakers
+            cells[k] = _cell(vals[k])
         self._cells[i] = ",".join(cells)
         if self.team_map is not None:
             # One column per named value, whichever frame kinds carry it (user byte 2 and

@@ -244,3 +244,15 @@ def test_a_bad_map_is_one_line(tmp_path, capsys) -> None:
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "entry 'pwm20': not a source" in err[0]
+
+
+def test_a_port_in_use_is_one_line(capsys) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("0.0.0.0", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert nt4.main(["--port", str(port), "--mode", "peer", "--no-multicast"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"ifi-nt4: error: cannot listen on port {port}: Address already in use"]

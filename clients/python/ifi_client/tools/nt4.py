@@ -33,6 +33,7 @@ import os
 import queue
 import re
 import signal
+import socket
 import sys
 import tempfile
 import threading
@@ -229,9 +230,22 @@ def open_client(args: argparse.Namespace, stop: threading.Event) -> Client | Non
     return None
 
 
+def _check_port(address: str, port: int) -> None:
+    """ntcore says nothing when it cannot listen: find out first, and say so in one line."""
+    s = socket.socket(socket.AF_INET6 if ":" in address else socket.AF_INET)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((address or "0.0.0.0", port))
+    except OSError as e:
+        raise UsageError(f"cannot listen on port {port}: {e.strerror or e}") from None
+    finally:
+        s.close()
+
+
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
     nt = _import_ntcore()
     team_map = load_map_arg("ifi-nt4", args)
+    _check_port(args.listen_address, args.port)
     inst = nt.NetworkTableInstance.create()
     persist = os.path.join(tempfile.gettempdir(), f"ifi-nt4-{os.getpid()}.json")
     inst.startServer(persist, args.listen_address, 0, args.port)

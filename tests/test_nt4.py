@@ -103,6 +103,7 @@ FIELDS = {
     "/ifi/gateway/test-gw/locked": "boolean", "/ifi/gateway/test-gw/packets/status": "int",
     "/ifi/gateway/test-gw/name": "string", "/ifi/321/status/seq": "int",
     "/ifi/321/named/backup": "double",
+    "/ifi/nt4/dropped": "int",
 }
 
 
@@ -177,6 +178,8 @@ def test_pyntcore_reads_every_value_back(tmp_path, procs) -> None:
 
         wait_for(locked, timeout=10, what="a health message saying locked")
         assert nt.seen["/ifi/gateway/test-gw/packets/status"][-1].value > 0
+        wait_for(lambda: nt.poll() or nt.seen["/ifi/nt4/dropped"], what="the bridge's counters")
+        assert nt.seen["/ifi/nt4/dropped"][-1].value == 0
         assert nt.seen["/ifi/gateway/test-gw/name"][-1].value == "test-gw"
 
         # The gateway goes; another comes on the same endpoint, for another robot.

@@ -13,7 +13,8 @@ Topics (``<prefix>`` is the gateways' key prefix, ``ifi`` by default):
   labels, boolean for a button, double when scaled, else int), ``unit`` and ``source``
   properties;
 * ``/<prefix>/gateway/<name>/<field>``: each gateway's health (nested maps as sub-topics);
-* ``/<prefix>/nt4/rx_time_offset_us``: NT time minus Unix time, in µs.
+* ``/<prefix>/nt4/rx_time_offset_us``: NT time minus Unix time, in µs; ``/<prefix>/nt4/
+  dropped`` (messages lost to a full queue) and ``refused`` (beyond the bounded tables).
 
 Every value of a frame carries one timestamp, its ``rx_time_ns`` on the NT server's clock
 (``rx_time_ns / 1000 + rx_time_offset_us``), so a dashboard lines fields up by packet.
@@ -269,7 +270,13 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
         client.subscribe("*", team=args.team, callback=push)
         client.subscribe_health(callback=push)
         print("ifi-nt4: subscribed", file=sys.stderr, flush=True)
+        counted = 0.0
         while not stop.is_set():
+            now = time.monotonic()
+            if now - counted >= 1.0:  # the bridge's own counters, once a second
+                counted = now
+                bridge._publish("nt4/dropped", INT).set(dropped[0])
+                bridge._publish("nt4/refused", INT).set(bridge.refused)
             try:
                 msg = inbox.get(timeout=0.2)
             except queue.Empty:

@@ -45,6 +45,7 @@ from ifi_client.protocol.messages import (
     Health,
     RawPacket,
 )
+from ifi_client.protocol.names import MapError, TeamMap, load_map
 from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
@@ -127,11 +128,16 @@ def add_serve_parser(sub: Any) -> None:
                    help="start a new recording file past this size (default 64)")
     p.add_argument("--battery-scale", type=_battery_scale, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default 15.64/256)")
+    p.add_argument("--map", metavar="FILE",
+                   help="the team's map (TOML: names, units, scales for its bytes), published "
+                        "on <prefix>/<team>/map for every team seen")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     add_session_arguments(p)
 
 
 class Gateway:
+    team_map: TeamMap | None = None  # serve --map: published once per team seen
+
     def __init__(self, source: Source, decoder: StreamDecoder, publisher: Publisher,
                  recorder: RecordingWriter | None, stop: threading.Event,
                  exit_at_end: bool = False) -> None:
@@ -226,6 +232,9 @@ class Gateway:
                 case SyncAcquired(team=team):
                     if team not in self.teams_seen:
                         log.info("in sync: team %d", team)
+                        if self.team_map is not None:  # cached like every key, for late joiners
+                            self.publisher.put(keys.map_key(self.prefix, team),
+                                               self.team_map.to_msgpack(), live=False)
                     self.teams_seen.add(team)
                 case TeamChanged(old=old, new=new):
                     log.info("team changed from %d to %d", old, new)
@@ -327,8 +336,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         options = options_from_args(args, timestamping=True)
         options.to_config()  # a broken config is a start-up error, before anything opens
+        team_map = load_map(args.map) if args.map else None  # whole, or not at all
         source = _make_source(args, stop)
-    except (SessionConfigError, SourceError) as e:
+    except (SessionConfigError, SourceError, MapError) as e:
         raise UsageError(str(e)) from None
     name = args.name or default_name(source)
     publisher = Publisher(options, args.prefix, name, stop)
@@ -349,6 +359,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                             battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
+    gw.team_map = team_map
 
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()

@@ -161,6 +161,8 @@ def test_key_vector(case: dict[str, Any]) -> None:
             built = keys.frame_key(case["prefix"], build["kind"], build["team"])
         elif what == "health":
             built = keys.health_key(case["prefix"], build["name"])
+        elif what == "map":
+            built = keys.map_key(case["prefix"], build["team"])
         else:
             built = keys.token_key(case["prefix"], build["name"])
         assert built == case["key"]

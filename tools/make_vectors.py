@@ -454,6 +454,8 @@ def key_cases() -> None:
                 built = keys.frame_key(prefix, build["kind"], build["team"])
             elif what == "health":
                 built = keys.health_key(prefix, build["name"])
+            elif what == "map":
+                built = keys.map_key(prefix, build["team"])
             else:
                 built = keys.token_key(prefix, build["name"])
             assert built == key, (name, built, key)
@@ -468,6 +470,7 @@ def key_cases() -> None:
     for kind in keys.KINDS:
         case(f"frame-{kind}", "ifi", f"ifi/1234/{kind}",
              {"what": "frame", "kind": kind, "team": 1234})
+    case("map", "ifi", "ifi/1234/map", {"what": "map", "team": 1234})
     case("team-zero", "ifi", "ifi/0/status", {"what": "frame", "kind": "status", "team": 0})
     case("team-4095", "ifi", "ifi/4095/raw", {"what": "frame", "kind": "raw", "team": 4095})
     case("any-team-any-kind", "ifi", "ifi/*/*", {"what": "frame", "kind": "*", "team": "*"})

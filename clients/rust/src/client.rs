@@ -19,6 +19,7 @@ use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig};
 
 use crate::keys::{self, ParsedKey};
 use crate::messages::{FrameKind, Health, Kind, Message};
+use crate::names::TeamMap;
 use crate::Error;
 
 const QUEUE: usize = 1024;
@@ -301,7 +302,7 @@ fn zerr(op: &'static str) -> impl Fn(zenoh::Error) -> Error {
 fn parse_frame_key(prefix: &str, key: &str) -> Option<(u16, Kind)> {
     match keys::parse_key(prefix, key)? {
         ParsedKey::Frame { team, kind } => Some((team, kind)),
-        ParsedKey::Gateway { .. } => None,
+        ParsedKey::Map { .. } | ParsedKey::Gateway { .. } => None,
     }
 }
 
@@ -500,6 +501,27 @@ impl Client {
             .await?
             .into_iter()
             .next())
+    }
+
+    /// The team's map, as its gateway publishes it on `<prefix>/<team>/map` (`serve --map`),
+    /// checked as hostile input (size, msgpack, every rule); None if no gateway answered.
+    pub async fn map(&self, team: u16) -> Result<Option<TeamMap>, Error> {
+        let key = keys::map_key(&self.prefix, team);
+        let replies = self
+            .session
+            .get(&key)
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(zerr("get"))?;
+        // The first valid answer: anyone may answer a query, so an invalid one is skipped.
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                if let Ok(map) = TeamMap::from_msgpack(&sample.payload().to_bytes()) {
+                    return Ok(Some(map));
+                }
+            }
+        }
+        Ok(None)
     }
 
     /// The latest health message of a gateway (`"*"` for any); invalid replies are skipped.

@@ -3,6 +3,7 @@
 //!
 //! ```text
 //! <prefix>/<team>/<kind>           kind: oi, legacy, extended, status, raw
+//! <prefix>/<team>/map              the team's map of names for its bytes
 //! <prefix>/gateway/<name>/health   once a second per gateway
 //! <prefix>/gateway/<name>          the gateway's liveliness token
 //! ```
@@ -12,12 +13,15 @@ use crate::messages::Kind;
 pub const DEFAULT_PREFIX: &str = "ifi";
 const GATEWAY: &str = "gateway";
 const HEALTH: &str = "health";
+const MAP: &str = "map";
 
 /// What a concrete key names.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ParsedKey {
     /// `<prefix>/<team>/<kind>` (a frame kind or raw).
     Frame { team: u16, kind: Kind },
+    /// `<prefix>/<team>/map`.
+    Map { team: u16 },
     /// `<prefix>/gateway/<name>` (`health` false) or `<prefix>/gateway/<name>/health`.
     Gateway { name: String, health: bool },
 }
@@ -33,6 +37,11 @@ pub fn frame_key(prefix: &str, chunk: &str, team: Option<u16>) -> String {
 /// `<prefix>/gateway/<name>/health` (`*` for every gateway).
 pub fn health_key(prefix: &str, name: &str) -> String {
     format!("{prefix}/{GATEWAY}/{name}/{HEALTH}")
+}
+
+/// `<prefix>/<team>/map`, the team's map (`serve --map`).
+pub fn map_key(prefix: &str, team: u16) -> String {
+    format!("{prefix}/{team}/{MAP}")
 }
 
 /// `<prefix>/gateway/<name>`, the liveliness token (`*` for every gateway).
@@ -53,6 +62,9 @@ pub fn parse_key(prefix: &str, key: &str) -> Option<ParsedKey> {
         [GATEWAY, name, HEALTH] => is_name(name).then(|| ParsedKey::Gateway {
             name: (*name).to_string(),
             health: true,
+        }),
+        [team, MAP] => Some(ParsedKey::Map {
+            team: parse_team(team)?,
         }),
         [team, kind] => {
             let kind = Kind::parse(kind).filter(|k| !matches!(k, Kind::Health))?;

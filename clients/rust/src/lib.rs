@@ -7,6 +7,7 @@
 //!   twin (sync, resync, mode detection, counters).
 //! - [`keys`]: key expressions, built and parsed in one place.
 //! - [`client`]: subscribe, query and list gateways over Zenoh.
+//! - [`names`]: the team's map (names, units, scales for its bytes) and a frame's named values.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), ifi_client::Error> {
@@ -23,6 +24,7 @@ pub mod client;
 pub mod decode;
 pub mod keys;
 pub mod messages;
+pub mod names;
 pub mod stream;
 
 pub use client::{Client, ClientOptions, Subscription, Topic};
@@ -32,6 +34,7 @@ pub use messages::{
     AuxFlags, ExtendedFrame, Frame, FrameKind, Health, JoystickPort, Kind, Leds, LegacyFrame,
     Message, OiFrame, PacketCounts, RawPacket, StatusFrame,
 };
+pub use names::{MapError, NamedValue, TeamMap};
 pub use stream::{Event, Mode, StreamDecoder};
 
 /// What failed, and on which value.
@@ -81,6 +84,8 @@ pub enum Error {
     Config { reason: String },
     /// A Zenoh operation that failed.
     Zenoh { op: &'static str, reason: String },
+    /// A team map that breaks the rules of `schemas/map.schema.json`.
+    Map(names::MapError),
 }
 
 impl std::fmt::Display for Error {
@@ -119,6 +124,7 @@ impl std::fmt::Display for Error {
             Error::Packet(e) => write!(f, "{e}"),
             Error::Config { reason } => write!(f, "bad session options: {reason}"),
             Error::Zenoh { op, reason } => write!(f, "zenoh {op}: {reason}"),
+            Error::Map(e) => write!(f, "bad team map: {e}"),
         }
     }
 }

@@ -267,7 +267,7 @@ fn packet_errors_carry_the_value() {
 
 #[test]
 fn key_vectors() {
-    use ifi_client::keys::{frame_key, health_key, parse_key, token_key, ParsedKey};
+    use ifi_client::keys::{frame_key, health_key, map_key, parse_key, token_key, ParsedKey};
     for case in cases("keys") {
         let name = case["name"].as_str().unwrap();
         let prefix = case["prefix"].as_str().unwrap();
@@ -279,6 +279,7 @@ fn key_vectors() {
                     frame_key(prefix, build["kind"].as_str().unwrap(), team)
                 }
                 "health" => health_key(prefix, build["name"].as_str().unwrap()),
+                "map" => map_key(prefix, build["team"].as_u64().unwrap() as u16),
                 _ => token_key(prefix, build["name"].as_str().unwrap()),
             };
             assert_eq!(built, key, "{name}: built key");
@@ -287,6 +288,10 @@ fn key_vectors() {
         let want = &case["parsed"];
         let expected = if want.is_null() {
             None
+        } else if want.get("kind").and_then(Value::as_str) == Some("map") {
+            Some(ParsedKey::Map {
+                team: want["team"].as_u64().unwrap() as u16,
+            })
         } else if let Some(kind) = want.get("kind") {
             Some(ParsedKey::Frame {
                 team: want["team"].as_u64().unwrap() as u16,

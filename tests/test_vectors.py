@@ -188,3 +188,19 @@ def test_frame_key_refuses_what_no_gateway_publishes(prefix: str, kind: str, tea
 def test_bad_prefixes_are_refused(prefix: str) -> None:
     with pytest.raises(keys.KeyExprError):
         keys.check_prefix(prefix)
+
+
+@pytest.mark.parametrize("case", vector_params("status") + vector_params("oi"))
+def test_a_valid_frame_in_another_encoding_takes_the_long_check_and_passes(
+        case: dict[str, Any]) -> None:
+    """The fast check compares canonical bytes; a valid frame that a different encoder wrote
+    (keys in another order, ints in wider formats) is still accepted, field by field."""
+    from ifi_client.protocol.messages import _as_the_gateway_sent_it
+
+    payload = bytes.fromhex(case["msgpack"])
+    d = unpack(payload)
+    kind = case["message"]["frame"]
+    assert _as_the_gateway_sent_it(payload, d, kind) is not None  # the gateway's own bytes
+    other = msgpack.packb(dict(reversed(list(d.items()))), use_bin_type=True)
+    assert other != payload and _as_the_gateway_sent_it(other, unpack(other), kind) is None
+    assert decode_message(other, kind) == decode_message(payload, kind)

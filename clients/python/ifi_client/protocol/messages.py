@@ -581,6 +581,37 @@ def check_raw(msg: RawPacket) -> RawPacket:
     return msg
 
 
+def _as_the_gateway_sent_it(payload: bytes, d: dict[str, Any], kind: str) -> Frame | None:
+    """The fast check of a frame: rebuild it from its own ``raw`` (with its ``seq``, receive
+    time and battery volts) and compare the canonical encoding with the payload, byte for
+    byte. A payload the gateway sent passes in a fifth of the field-by-field check's time;
+    anything else, valid or not, returns None and goes the long way."""
+    from ifi_client.protocol.packet import decode_packet  # packet imports this module
+
+    raw, seq, t = d.get("raw"), d.get("seq"), d.get("rx_time_ns")
+    if (type(raw) is not bytes or len(raw) != 26 or raw[:2] != b"\xff\xff"
+            or type(seq) is not int or type(t) is not int or not 0 <= seq < U64[1]
+            or not 0 <= t <= U64[1]):
+        return None
+    if kind == "status":
+        main, backup = d.get("main_battery_volts"), d.get("backup_battery_volts")
+        if type(main) is not float or type(backup) is not float:
+            return None
+        want = decode_packet(raw, False, seq, t)
+        if type(want) is not StatusFrame:
+            return None
+        want = replace(want, main_battery_volts=main, backup_battery_volts=backup)
+        try:
+            battery_scale(want)
+        except MessageError:
+            return None
+    else:
+        want = decode_packet(raw, kind == "oi", seq, t)
+        if want is None or want.FRAME != kind:
+            return None
+    return want if want.to_msgpack() == payload else None
+
+
 def decode_message(payload: bytes, kind: str, team: int | None = None,
                    name: str | None = None) -> Message:
     """Decode a payload published under the key for ``kind`` (a frame kind, "raw" or "health")
@@ -598,14 +629,16 @@ def decode_message(payload: bytes, kind: str, team: int | None = None,
             raise MessageError(f"health: field 'name' is {h.name!r:.80} under the key of "
                                f"gateway {name!r}")
         return h
-    msg: Frame | RawPacket
+    msg: Frame | RawPacket | None
     if kind == "raw":
         msg = check_raw(raw_from_dict(d))
     else:
-        msg = frame_from_dict(d)
-        if msg.FRAME != kind:
-            raise MessageError(f"expected a {kind} frame, got {msg.FRAME}")
-        check_frame(msg)
+        msg = _as_the_gateway_sent_it(payload, d, kind)
+        if msg is None:  # the field-by-field path, which names what is wrong
+            msg = frame_from_dict(d)
+            if msg.FRAME != kind:
+                raise MessageError(f"expected a {kind} frame, got {msg.FRAME}")
+            check_frame(msg)
     if team is not None and msg.team != team:
         raise MessageError(f"{kind}: field 'team' is {msg.team} under the key of team {team}")
     return msg

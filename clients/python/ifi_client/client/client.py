@@ -22,7 +22,12 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from ifi_client.client.session import SessionConfigError, SessionOptions
+from ifi_client.client.session import (
+    SessionConfigError,
+    SessionOptions,
+    one_line,
+    open_session,
+)
 from ifi_client.protocol import keys
 from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
 from ifi_client.protocol.messages import Health, Message, MessageError, decode_message
@@ -90,15 +95,20 @@ class Client:
     ``connect`` and ``listen`` endpoint lists, ``multicast`` scouting on/off, and a Zenoh
     ``config_file`` for TLS, user/password or access control. ``prefix`` must match the
     gateway's ``--prefix``. Use it as a context manager, or call ``close()``.
+
+    In client mode a router that is not up makes the open fail at once; give ``on_wait``
+    (called once with the reason) to wait for it instead, until ``stop`` is set.
     """
 
     def __init__(self, mode: str | None = None, connect: Sequence[str] = (),
                  listen: Sequence[str] = (), multicast: bool | None = None,
-                 config_file: str | None = None, prefix: str = "ifi") -> None:
+                 config_file: str | None = None, prefix: str = "ifi",
+                 on_wait: Callable[[str], None] | None = None,
+                 stop: threading.Event | None = None) -> None:
         self.options = SessionOptions(mode=mode, connect=list(connect), listen=list(listen),
                                       multicast=multicast, config_file=config_file)
         self.prefix = keys.check_prefix(prefix)
-        self.session = zenoh.open(self.options.to_config())
+        self.session = open_session(self.options, on_wait=on_wait, stop=stop)
         self._subs: list[Subscription] = []
 
     def close(self) -> None:
@@ -235,14 +245,38 @@ class TeamFollower:
 
 def client_for_tool(prog: str, args: Any) -> Client:
     """The Client a command-line tool asked for with the shared session options and
-    ``--prefix``; a bad option or an unreachable router is one line on stderr and exit 2."""
+    ``--prefix``. In client mode it waits for a router that is not up yet, saying so once on
+    stderr, and says when it is connected; a bad option is one line on stderr and exit 2;
+    Ctrl-C while waiting exits 130."""
+    options = SessionOptions(mode=args.mode, connect=args.connect,
+                             config_file=args.zenoh_config)
+    waited = False
+
+    def on_wait(reason: str) -> None:
+        nonlocal waited
+        waited = True
+        why = "" if reason.startswith("Unable to connect") else f" ({reason})"
+        print(f"{prog}: waiting for {options.describe_router()}{why}; Ctrl-C to stop",
+              file=sys.stderr, flush=True)
+
     try:
-        return Client(mode=args.mode, connect=args.connect, listen=args.listen,
-                      multicast=args.multicast, config_file=args.zenoh_config,
-                      prefix=args.prefix)
+        client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
+                        multicast=args.multicast, config_file=args.zenoh_config,
+                        prefix=args.prefix, on_wait=on_wait)
     except SessionConfigError as e:
         reason = str(e)
     except zenoh.ZError as e:
-        reason = "cannot open the Zenoh session: " + " ".join(str(e).split()).split(" at /")[0]
+        reason = "cannot open the Zenoh session: " + one_line(str(e))
+    except keys.KeyExprError as e:
+        reason = str(e)
+    except KeyboardInterrupt:
+        print(f"{prog}: stopped while waiting for {options.describe_router()}",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+    else:
+        if waited:
+            print(f"{prog}: connected to {options.describe_router()}", file=sys.stderr,
+                  flush=True)
+        return client
     print(f"{prog}: error: {reason}", file=sys.stderr)
     raise SystemExit(2)

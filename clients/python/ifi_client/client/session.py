@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+import re
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import zenoh
@@ -21,9 +23,23 @@ class SessionConfigError(ValueError):
     """Bad session options or a broken config file; the text is one line for the user."""
 
 
-def _one_line(text: str) -> str:
-    first = " ".join(text.split())
-    return first.split(" at /")[0][:300]
+_JSON5_MSG = re.compile(r'msg: "((?:[^"\\]|\\.)*)"')
+_SOURCE_AT = re.compile(r" at /\S+?\.rs:\d+\.?")
+
+
+def one_line(text: str) -> str:
+    """A Zenoh error as one line for a user: the message inside Rust's debug text, without
+    ``Json5Err(Message {...})``, ``location: Some(...)`` or the source file it came from."""
+    text = " ".join(text.split())
+    m = _JSON5_MSG.search(text)
+    if m:
+        text = m.group(1).replace('\\"', '"')
+    text = _SOURCE_AT.sub("", text).strip()
+    text = text.replace("Single(", "").replace(")]", "]").rstrip("!. ")
+    return text[:300]
+
+
+_one_line = one_line
 
 
 @dataclass
@@ -60,11 +76,45 @@ class SessionOptions:
                 conf.insert_json5("timestamping/enabled", "true")
         except zenoh.ZError as e:
             raise SessionConfigError(f"bad session option: {_one_line(str(e))}") from None
+        if self.effective_mode == "client" and not self.connect and not self.config_file:
+            raise SessionConfigError("--mode client needs a router's address: add --connect "
+                                     "tcp/HOST:7447 (the gateway's or zenohd's --listen)")
         return conf
 
     @property
     def effective_mode(self) -> str:
         return self.mode or "peer"
+
+    def describe_router(self) -> str:
+        """What a client-mode session waits for, for the one line a tool prints."""
+        if self.connect:
+            return "a router at " + ", ".join(self.connect)
+        return f"a router (from {self.config_file})"
+
+
+def open_session(options: SessionOptions, on_wait: Callable[[str], None] | None = None,
+                 stop: threading.Event | None = None, retry_s: float = 0.5) -> zenoh.Session:
+    """Open a Zenoh session. A client-mode session whose router is not up fails at once in
+    Zenoh; with ``on_wait`` it is retried every ``retry_s`` until the router is there (or
+    ``stop`` is set: SessionConfigError), and ``on_wait`` is called once with the reason.
+    Once open, Zenoh itself rejoins a router that goes away and comes back."""
+    conf = options.to_config()
+    told = False
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as e:
+            if on_wait is None or options.effective_mode != "client":
+                raise
+            if not told:
+                on_wait(one_line(str(e)))
+                told = True
+        if stop is not None:
+            if stop.wait(retry_s):
+                raise SessionConfigError("stopped while waiting for " + options.describe_router())
+        else:
+            threading.Event().wait(retry_s)
+        conf = options.to_config()  # an opened-and-failed config is consumed
 
 
 def add_session_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,9 @@
 """``ifi-watch``: a live terminal view of a robot's telemetry (works over SSH), or JSON lines.
 
 The view redraws in place with plain ANSI escapes (no curses, so it also works in a dumb pipe
-to ``less -R``), at most 20 times a second however fast packets arrive.
+to ``less -R``), at most 20 times a second however fast packets arrive. Every string that
+came over the network goes through ``clean`` first: a health message whose name holds escape
+codes must not retitle the window or clear the screen.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+import unicodedata
 from collections.abc import Sequence
 
 from ifi_client.client import Client, client_for_tool
@@ -26,9 +29,18 @@ from ifi_client.protocol.messages import (
     StatusFrame,
     json_dict,
 )
+from ifi_client.tools.args import OneLineParser, int_range, run
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
+NOTHING_HEARD_S = 3.0  # --json says on stderr that no gateway answered after this long
+EXIT_INTERRUPTED = 130
+
+
+def clean(value: object) -> str:
+    """A string from the network, safe for a terminal: control and format characters (ESC,
+    BEL, C1 codes, bidi overrides) dropped."""
+    return "".join(c for c in str(value) if unicodedata.category(c) not in ("Cc", "Cf"))
 
 
 def to_json(msg: Message) -> str:
@@ -91,9 +103,10 @@ class View:
             title += "  \x1b[32mlive\x1b[0m"
         lines.append(title)
         if h is not None:
-            rates = " ".join(f"{k} {v:.1f}/s" for k, v in h.rates_hz.items() if v)
-            lines.append(f"gateway {h.name}  {h.source} [{h.source_state}]  mode "
-                         f"{h.detected_mode or '?'}  {rates or 'no packets'}")
+            rates = " ".join(f"{clean(k)} {v:.1f}/s" for k, v in h.rates_hz.items() if v)
+            lines.append(f"gateway {clean(h.name)}  {clean(h.source)} "
+                         f"[{clean(h.source_state)}]  mode "
+                         f"{clean(h.detected_mode) or '?'}  {rates or 'no packets'}")
             lines.append(f"  discarded {h.bytes_discarded} B  resyncs {h.resyncs}  reconnects "
                          f"{h.reconnects}  teams {list(h.teams_seen)}")
         lines.append("")
@@ -141,12 +154,17 @@ class View:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="ifi-watch", description="live view of ifi-gateway data")
+    return run("ifi-watch", lambda: _main(argv))
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    ap = OneLineParser(prog="ifi-watch", description="live view of ifi-gateway data")
     ap.add_argument("--json", action="store_true", help="print messages as JSON lines")
     ap.add_argument("--frames", default="*", choices=("*", "oi", "legacy", "extended", "status",
                                                       "raw"),
                     help="with --json: which messages (default every frame kind)")
-    ap.add_argument("--count", type=int, default=0, help="with --json: stop after N messages")
+    ap.add_argument("--count", type=int_range(0, 2**63 - 1, "--count"), default=0,
+                    help="with --json: stop after N messages (Ctrl-C before that exits 130)")
     add_tool_arguments(ap)
     args = ap.parse_args(argv)
     client = client_for_tool("ifi-watch", args)
@@ -163,19 +181,42 @@ def _run_json(client: Client, args: argparse.Namespace, stop: threading.Event) -
     sub = client.subscribe(args.frames, team=args.team)
     n = 0
     out = sys.stdout
+    started = time.monotonic()
+    told = False
     try:
         while not stop.is_set():
             msg = sub.get(timeout=0.2)
             if msg is None:
+                if not n and not told and time.monotonic() - started > NOTHING_HEARD_S:
+                    told = True
+                    _say_nothing_heard(client, args)
                 continue
+            if told and not n:
+                print("ifi-watch: data arrived", file=sys.stderr, flush=True)
             out.write(to_json(msg) + "\n")
             out.flush()
             n += 1
             if args.count and n >= args.count:
-                break
+                return 0
     except BrokenPipeError:
-        pass
-    return 0
+        return 0
+    # Stopped by a signal: short of --count is not the complete answer a script asked for.
+    return EXIT_INTERRUPTED if args.count else 0
+
+
+def _say_nothing_heard(client: Client, args: argparse.Namespace) -> None:
+    key = client.key(args.frames, args.team)
+    try:
+        names = client.gateways(timeout=1.0)
+    except Exception:  # a query failing must not stop the wait
+        names = []
+    if names:
+        what = (f"gateway {', '.join(clean(n) for n in names)} is up but nothing arrived on "
+                f"{key}")
+    else:
+        what = f"no gateway found (no liveliness token under {args.prefix}/gateway/)"
+    print(f"ifi-watch: {what} after {NOTHING_HEARD_S:.0f} s; still waiting", file=sys.stderr,
+          flush=True)
 
 
 def _run_view(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:

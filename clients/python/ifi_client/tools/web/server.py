@@ -1,11 +1,19 @@
 """``ifi-web``: a live dashboard any browser on the network can open, fed over Zenoh.
 
-The server subscribes like any other client (frames for one team or all, and every gateway's
-health) and pushes updates to each page with server-sent events. A page that cannot keep up
-never builds a backlog: each connection holds only the newest message of each kind and sends
-what is newest when it can, so a slow browser sees fewer updates, never old ones. The last
-minutes of battery readings are kept for the plot, so a page opened late starts with history.
-Every asset is served from the package: the page works with no internet access.
+The server subscribes like any other client (frames for one team or all, every gateway's
+health and liveliness) and pushes updates to each page with server-sent events. A page that
+cannot keep up never builds a backlog: each connection holds only the newest message of each
+kind and sends what is newest when it can, so a slow browser sees fewer updates, never old
+ones. The last minutes of battery readings are kept for the plot, so a page opened late starts
+with history. Every asset is served from the package: the page works with no internet access.
+
+Messages come from a network anyone on the pit Wi-Fi can write to, so each is turned into
+JSON once, on arrival, and a message that cannot be (bytes, NaN, a huge map) is dropped and
+counted there: it never reaches, let alone breaks, a page. The per-gateway table is capped and
+follows the gateways' liveliness. The HTTP side guards itself the same way: a connection cap
+(the oldest connection still sending its header makes room for a new one), a header-read
+timeout, event streams that stop draining are closed, a Host/Origin check against DNS
+rebinding, and an optional access token.
 """
 
 from __future__ import annotations
@@ -13,33 +21,78 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
+import hmac
+import ipaddress
 import json
+import math
+import os
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
+import zenoh
 from aiohttp import web
 
 from ifi_client.client import Client, TeamFollower, client_for_tool
 from ifi_client.client.session import add_tool_arguments
+from ifi_client.protocol import keys
+from ifi_client.protocol.keys import GatewayKey
 from ifi_client.protocol.messages import Frame, Health, StatusFrame, json_dict
+from ifi_client.tools.args import OneLineParser, UsageError, run
 
 STATIC = Path(__file__).with_name("static")
 BATTERY_HISTORY_S = 300.0
+STALE_MS = 1500  # the page's stale limit; sent with every snapshot
+MAX_MESSAGE_JSON = 64 * 1024  # a real health message is ~1.5 kB, a frame ~1 kB
+MAX_GATEWAYS = 16  # gateways kept in the table; beyond that the longest gone is forgotten
+GONE_KEEP_S = 600.0  # a gateway whose token went away is forgotten after this long
+NO_TOKEN_KEEP_S = 30.0  # health from a name that never had a liveliness token
+GATEWAYS_EVERY_S = 0.25  # a page gets the gateway table at most this often
+MAX_CONNECTIONS = 256
+HEADER_TIMEOUT_S = 10.0
+WRITE_TIMEOUT_S = 10.0  # an event stream whose write waits longer than this is closed
+KEEPALIVE_S = 10.0
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+TOKEN_COOKIE = "ifi_web_token"
+
+
+def to_json(obj: Any) -> str | None:
+    """Strict JSON (no NaN or infinity, no bytes), or None when the object has none."""
+    try:
+        text = json.dumps(obj, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError, RecursionError):
+        return None
+    return text if len(text) <= MAX_MESSAGE_JSON else None
+
+
+@dataclass
+class GatewayState:
+    name: str
+    alive: bool = False
+    ever_alive: bool = False  # had a liveliness token: kept longer once gone
+    health: str | None = None  # JSON text of the newest health message
+    health_at_ms: float = 0.0  # server time it arrived
+    changed_at: float = field(default_factory=time.monotonic)  # last health, token or loss
 
 
 class Hub:
     """The latest state, and the pages listening to it. Runs on the event loop thread."""
 
     def __init__(self) -> None:
-        self.latest: dict[str, dict[str, Any]] = {}
+        self.latest: dict[str, str] = {}  # frame kind -> JSON text
         self.battery: collections.deque[tuple[float, float, float]] = collections.deque()
+        self.gateways: dict[str, GatewayState] = {}
+        self._gateways_json: str | None = None
         self.pages: set[Page] = set()
         self.closing = False
         self.follower = TeamFollower()
+        self.dropped = 0  # messages refused here: not JSON-able, too big, or no room
+        self.last_drop = ""
 
     def close(self) -> None:
         """Let every open event stream end, so shutdown does not wait on browsers."""
@@ -47,71 +100,167 @@ class Hub:
         for page in self.pages:
             page.wake.set()
 
-    def publish(self, kind: str, payload: dict[str, Any]) -> None:
-        self.latest[kind] = payload
+    def drop(self, why: str) -> None:
+        self.dropped += 1
+        self.last_drop = why
+
+    def _offer(self, kind: str, text: str) -> None:
         for page in self.pages:
-            page.offer(kind, payload)
+            page.offer(kind, text)
+
+    # -- from Zenoh (each call contained: one bad message never stops the next) ---------------
 
     def on_frame(self, msg: Frame) -> None:
         previous = self.follower.team
         if not self.follower.accept(msg.team, time.monotonic()):
             return  # another robot's frames, while the one shown is still talking
         if previous is not None and msg.team != previous:  # the view moves to a new robot
-            for kind in ("oi", "legacy", "extended", "status"):
-                self.latest.pop(kind, None)
+            self.latest.clear()
             self.battery.clear()
-        key = msg.FRAME
+        now_ms = time.time() * 1000
         payload = json_dict(msg)
-        payload["server_time_ms"] = time.time() * 1000
+        payload["server_time_ms"] = now_ms
+        text = to_json(payload)
+        if text is None:
+            self.drop(f"{msg.FRAME} frame not representable as JSON")
+            return
         if isinstance(msg, StatusFrame):
-            now = time.time()
-            self.battery.append((now, msg.main_battery_volts, msg.backup_battery_volts))
-            while self.battery and now - self.battery[0][0] > BATTERY_HISTORY_S:
+            main, backup = msg.main_battery_volts, msg.backup_battery_volts
+            if math.isfinite(main) and math.isfinite(backup):
+                self.battery.append((now_ms, main, backup))
+            while self.battery and now_ms - self.battery[0][0] > BATTERY_HISTORY_S * 1000:
                 self.battery.popleft()
-        self.publish(key, payload)
+        self.latest[msg.FRAME] = text
+        self._offer(msg.FRAME, text)
 
     def on_health(self, msg: Health) -> None:
         payload = json_dict(msg)
-        payload["server_time_ms"] = time.time() * 1000
-        self.publish("health:" + msg.name, payload)
+        now_ms = time.time() * 1000
+        payload["server_time_ms"] = now_ms
+        text = to_json(payload)
+        name = msg.name if isinstance(msg.name, str) else ""
+        if text is None or not name or len(name) > 200:
+            self.drop("health message not representable as JSON")
+            return
+        gw = self._gateway(name)
+        if gw is None:
+            return
+        gw.health, gw.health_at_ms, gw.changed_at = text, now_ms, time.monotonic()
+        self._gateways_changed()
+
+    def on_token(self, name: str, alive: bool) -> None:
+        gw = self.gateways.get(name) if not alive else self._gateway(name)
+        if gw is None:
+            return
+        gw.alive, gw.changed_at = alive, time.monotonic()
+        gw.ever_alive |= alive
+        self._gateways_changed()
+
+    def _gateway(self, name: str) -> GatewayState | None:
+        gw = self.gateways.get(name)
+        if gw is not None:
+            return gw
+        if len(self.gateways) >= MAX_GATEWAYS:
+            gone = [g for g in self.gateways.values() if not g.alive]
+            if not gone:
+                self.drop(f"more than {MAX_GATEWAYS} gateways alive; ignoring {name[:40]!r}")
+                return None
+            del self.gateways[min(gone, key=lambda g: g.changed_at).name]
+        gw = self.gateways[name] = GatewayState(name)
+        return gw
+
+    def expire(self, now: float | None = None) -> None:
+        """Forget gateways that are gone, or that never had a liveliness token."""
+        now = time.monotonic() if now is None else now
+        old = [g.name for g in self.gateways.values() if not g.alive and now - g.changed_at > (
+            GONE_KEEP_S if g.ever_alive else NO_TOKEN_KEEP_S)]
+        for name in old:
+            del self.gateways[name]
+        if old:
+            self._gateways_changed()
+
+    def _gateways_changed(self) -> None:
+        self._gateways_json = None
+        for page in self.pages:
+            page.offer_gateways()
+
+    def gateways_json(self) -> str:
+        if self._gateways_json is None:
+            parts = [
+                f'{{"name":{json.dumps(g.name)},"alive":{"true" if g.alive else "false"},'
+                f'"health_at_ms":{json.dumps(g.health_at_ms)},"health":{g.health or "null"}}}'
+                for g in self.gateways.values()]
+            self._gateways_json = "[" + ",".join(parts) + "]"
+        return self._gateways_json
+
+    def snapshot_json(self) -> str:
+        latest = ",".join(f"{json.dumps(k)}:{v}" for k, v in self.latest.items())
+        battery = json.dumps([[t, m, b] for t, m, b in self.battery], allow_nan=False)
+        return (f'{{"latest":{{{latest}}},"gateways":{self.gateways_json()},'
+                f'"battery":{battery},"server_time_ms":{time.time() * 1000},'
+                f'"stale_ms":{STALE_MS}}}')
 
 
 class Page:
     """One browser connection: the newest message per kind, sent as soon as possible."""
 
     def __init__(self) -> None:
-        self.pending: dict[str, dict[str, Any]] = {}
+        self.pending: dict[str, str] = {}
+        self.gateways_pending = False
+        self.gateways_sent = 0.0
         self.wake = asyncio.Event()
 
-    def offer(self, kind: str, payload: dict[str, Any]) -> None:
-        self.pending[kind] = payload  # replaces anything not yet sent
+    def offer(self, kind: str, text: str) -> None:
+        self.pending[kind] = text  # replaces anything not yet sent
         self.wake.set()
+
+    def offer_gateways(self) -> None:
+        self.gateways_pending = True
+        self.wake.set()
+
+
+def _event(name: str, data: str) -> bytes:
+    return f"event: {name}\ndata: {data}\n\n".encode()
 
 
 async def events(request: web.Request) -> web.StreamResponse:
     hub: Hub = request.app["hub"]
+    loop = asyncio.get_running_loop()
     resp = web.StreamResponse(headers={"Content-Type": "text/event-stream",
                                        "Cache-Control": "no-cache"})
     await resp.prepare(request)
     page = Page()
     hub.pages.add(page)
+
+    async def write(data: bytes) -> None:
+        # A browser that stops reading must not hold its buffers, or a connection, forever.
+        await asyncio.wait_for(resp.write(data), WRITE_TIMEOUT_S)
+
     try:
-        snapshot = {"latest": hub.latest,
-                    "battery": [[t * 1000, m, b] for t, m, b in hub.battery],
-                    "server_time_ms": time.time() * 1000}
-        await resp.write(f"event: snapshot\ndata: {json.dumps(snapshot)}\n\n".encode())
+        await write(_event("snapshot", hub.snapshot_json()))
+        page.gateways_sent = loop.time()
         while not hub.closing:
             try:
-                await asyncio.wait_for(page.wake.wait(), timeout=10)
+                await asyncio.wait_for(page.wake.wait(), timeout=KEEPALIVE_S)
             except asyncio.TimeoutError:
-                await resp.write(b": keep-alive\n\n")
+                await write(b": keep-alive\n\n")
                 continue
             page.wake.clear()
             batch, page.pending = page.pending, {}
-            for payload in batch.values():
-                await resp.write(f"event: message\ndata: {json.dumps(payload)}\n\n".encode())
-    except (ConnectionResetError, asyncio.CancelledError):
-        pass
+            out = [_event("message", text) for text in batch.values()]
+            if page.gateways_pending:
+                wait = page.gateways_sent + GATEWAYS_EVERY_S - loop.time()
+                if wait <= 0:
+                    page.gateways_pending = False
+                    page.gateways_sent = loop.time()
+                    out.append(_event("gateways", hub.gateways_json()))
+                else:
+                    loop.call_later(wait, page.wake.set)
+            if out:
+                await write(b"".join(out))
+    except (asyncio.TimeoutError, ConnectionError, asyncio.CancelledError, RuntimeError):
+        if request.transport is not None:
+            request.transport.abort()
     finally:
         hub.pages.discard(page)
     return resp
@@ -121,8 +270,56 @@ async def index(request: web.Request) -> web.FileResponse:
     return web.FileResponse(STATIC / "index.html")
 
 
-def make_app(hub: Hub) -> web.Application:
-    app = web.Application()
+@dataclass
+class Access:
+    """Who may open the page: the Host (and Origin, if sent) must name an allowed host, and
+    with a token set, the request must carry it (``?token=``, then a cookie)."""
+
+    hosts: frozenset[str]
+    token: str | None = None
+
+    def refusal(self, request: web.Request) -> web.Response | None:
+        host = _hostname(request.headers.get("Host", ""))
+        if host not in self.hosts:
+            return web.Response(status=403, text=(
+                f"ifi-web: host {host or '(none)'!r} not allowed; start ifi-web with "
+                f"--allow-host {host or 'NAME'} to serve it\n"))
+        origin = request.headers.get("Origin")
+        if origin is not None and _hostname(urlsplit(origin).netloc) not in self.hosts:
+            return web.Response(status=403, text="ifi-web: cross-origin request refused\n")
+        if self.token is not None:
+            given = request.query.get("token") or request.cookies.get(TOKEN_COOKIE) or ""
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                return web.Response(status=401, text=(
+                    "ifi-web: this dashboard needs its access token: open "
+                    "http://HOST:PORT/?token=TOKEN (printed where ifi-web was started)\n"))
+        return None
+
+
+def _hostname(netloc: str) -> str:
+    """The host part of a Host header or URL netloc, lower case, without port or brackets."""
+    netloc = netloc.strip().lower()
+    if netloc.startswith("["):
+        return netloc[1:].split("]", 1)[0]
+    if netloc.count(":") == 1:
+        return netloc.split(":", 1)[0]
+    return netloc
+
+
+def make_app(hub: Hub, access: Access | None = None) -> web.Application:
+    access = access or Access(frozenset(LOOPBACK_NAMES))
+
+    @web.middleware
+    async def guard(request: web.Request, handler: Callable[..., Any]) -> web.StreamResponse:
+        refused = access.refusal(request)
+        if refused is not None:
+            return refused
+        resp = await handler(request)
+        if access.token is not None and request.query.get("token"):
+            resp.set_cookie(TOKEN_COOKIE, access.token, httponly=True, samesite="Strict")
+        return resp
+
+    app = web.Application(middlewares=[guard])
     app["hub"] = hub
     app.router.add_get("/", index)
     app.router.add_get("/events", events)
@@ -130,48 +327,213 @@ def make_app(hub: Hub) -> web.Application:
     return app
 
 
+class Connections:
+    """The HTTP connections open now, capped; each must finish its request header in time."""
+
+    def __init__(self, limit: int = MAX_CONNECTIONS,
+                 header_timeout: float = HEADER_TIMEOUT_S) -> None:
+        self.limit = limit
+        self.header_timeout = header_timeout
+        self.open: dict[GuardedConnection, None] = {}  # insertion order: oldest first
+        self.refused = 0
+        self.timed_out = 0
+
+
+class GuardedConnection(asyncio.Protocol):
+    """Wraps aiohttp's protocol for one connection: enforces the cap and the header timeout
+    (aiohttp itself waits for a half-sent header for as long as the client likes)."""
+
+    def __init__(self, inner: asyncio.Protocol, conns: Connections) -> None:
+        self.inner = inner
+        self.conns = conns
+        self.transport: asyncio.Transport | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._tail = b""
+        self.in_header = True
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        conns = self.conns
+        if len(conns.open) >= conns.limit:
+            # Make room by closing the oldest connection still sending its header; if every
+            # one is a real page, the newcomer is the one refused.
+            victim = next((c for c in conns.open if c.in_header), None)
+            if victim is None:
+                conns.refused += 1
+                transport.abort()
+                return
+            conns.timed_out += 1
+            victim.close()
+        conns.open[self] = None
+        self._arm()
+        self.inner.connection_made(transport)
+
+    def _arm(self) -> None:
+        if self._timer is None:
+            loop = asyncio.get_running_loop()
+            self._timer = loop.call_later(self.conns.header_timeout, self._expired)
+
+    def _expired(self) -> None:
+        self._timer = None
+        if self.in_header:
+            self.conns.timed_out += 1
+            self.close()
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.abort()
+
+    def data_received(self, data: bytes) -> None:
+        seen = self._tail + data
+        end = seen.rfind(b"\r\n\r\n")
+        if end < 0:
+            self.in_header = True
+            self._arm()
+        elif end + 4 == len(seen):
+            self.in_header = False
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+        else:  # a header finished and the next one started
+            self.in_header = True
+            self._arm()
+        self._tail = seen[-3:]
+        self.inner.data_received(data)
+
+    def eof_received(self) -> bool | None:
+        return self.inner.eof_received()
+
+    def pause_writing(self) -> None:
+        self.inner.pause_writing()
+
+    def resume_writing(self) -> None:
+        self.inner.resume_writing()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if self in self.conns.open:
+            del self.conns.open[self]
+            self.inner.connection_lost(exc)
+
+
 def _bind(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, not {text!r}")
-    return host or "127.0.0.1", int(port)
+        raise argparse.ArgumentTypeError(f"must be HOST:PORT, e.g. 127.0.0.1:8080, not {text!r}")
+    return host.strip("[]") or "127.0.0.1", int(port)
+
+
+def _allowed_host(text: str) -> str:
+    name = _hostname(text)
+    if not name or any(c in name for c in "/ ?#@"):
+        raise argparse.ArgumentTypeError(f"must be a host name or address, not {text!r}")
+    return name
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def access_for(bind_host: str, allow: Sequence[str], token: str | None) -> Access:
+    hosts = set(LOOPBACK_NAMES) | {h.lower() for h in allow}
+    if bind_host not in ("0.0.0.0", "::", ""):
+        hosts.add(bind_host.lower())
+    return Access(frozenset(hosts), token or None)
 
 
 async def serve(args: argparse.Namespace, client: Client) -> None:
     loop = asyncio.get_running_loop()
     hub = Hub()
 
-    def from_zenoh(handler):
-        return lambda msg: loop.call_soon_threadsafe(handler, msg)
+    def from_zenoh(handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        def contained(msg: Any) -> None:
+            try:
+                handler(msg)
+            except Exception as e:  # one bad message never stops the next
+                hub.drop(f"{type(e).__name__}: {e}"[:200])
 
-    team = args.team
-    client.subscribe("*", team=team, callback=from_zenoh(hub.on_frame))
+        return lambda msg: loop.call_soon_threadsafe(contained, msg)
+
+    client.subscribe("*", team=args.team, callback=from_zenoh(hub.on_frame))
     client.subscribe_health(from_zenoh(hub.on_health))
-    runner = web.AppRunner(make_app(hub), handle_signals=False)
-    await runner.setup()
+    prefix = client.prefix
+
+    def on_token(sample: zenoh.Sample) -> None:
+        parsed = keys.parse_key(prefix, str(sample.key_expr))
+        if isinstance(parsed, GatewayKey) and not parsed.health:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            loop.call_soon_threadsafe(hub.on_token, parsed.name, alive)
+
+    tokens = client.session.liveliness().declare_subscriber(
+        keys.token_key(prefix), on_token, history=True)
     host, port = args.bind
-    site = web.TCPSite(runner, host, port, shutdown_timeout=1.0)
+    access = access_for(host, args.allow_host, args.token)
+    runner = web.AppRunner(make_app(hub, access), handle_signals=False, keepalive_timeout=30)
+    await runner.setup()
+    conns = Connections()
     try:
-        await site.start()
+        server = await loop.create_server(
+            lambda: GuardedConnection(runner.server(), conns), host, port)  # type: ignore[misc]
     except OSError as e:
         await runner.cleanup()
         raise SystemExit(f"ifi-web: error: cannot listen on {host}:{port}: {e.strerror}") from None
-    print(f"ifi-web: dashboard on http://{host}:{port}/", file=sys.stderr, flush=True)
+    shown = f"[{host}]" if ":" in host else host
+    url = f"http://{shown}:{port}/" + (f"?token={access.token}" if access.token else "")
+    print(f"ifi-web: dashboard on {url}", file=sys.stderr, flush=True)
+    if not _is_loopback(host) and not access.token:
+        print("ifi-web: anyone who can reach this address can open the dashboard; give "
+              "--token to require one", file=sys.stderr, flush=True)
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+
+    async def expire() -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            hub.expire()
+
+    expiry = asyncio.create_task(expire())
     await stop.wait()
+    expiry.cancel()
     hub.close()
+    server.close()
+    try:
+        tokens.undeclare()
+    except zenoh.ZError:
+        pass
     await runner.cleanup()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="ifi-web", description="live web dashboard for ifi-gateway")
+    return run("ifi-web", lambda: _main(argv))
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    ap = OneLineParser(prog="ifi-web", description="live web dashboard for ifi-gateway")
     ap.add_argument("--bind", type=_bind, default=("127.0.0.1", 8080), metavar="HOST:PORT",
                     help="where to serve the page (default 127.0.0.1:8080; 0.0.0.0:8080 for "
                          "the whole network)")
+    ap.add_argument("--allow-host", type=_allowed_host, action="append", default=[],
+                    metavar="NAME",
+                    help="a host name the page may be opened by (Host header) besides the "
+                         "loopback names and the --bind address; repeatable")
+    ap.add_argument("--token", default=os.environ.get("IFI_WEB_TOKEN"),
+                    help="require this access token (?token=, then a cookie); default from "
+                         "$IFI_WEB_TOKEN")
     add_tool_arguments(ap)
     args = ap.parse_args(argv)
+    if args.token is not None and (len(args.token) < 8 or not args.token.isprintable()
+                                   or any(c in args.token for c in " ;&#?")):
+        raise UsageError("--token must be at least 8 printable characters without spaces, "
+                         "';', '&', '#' or '?'")
     client = client_for_tool("ifi-web", args)
     try:
         asyncio.run(serve(args, client))

@@ -1,15 +1,22 @@
 // ifi-gateway dashboard: renders the newest message of each kind, pushed by server-sent
 // events. Values are drawn at most once per animation frame; a link with no frame for
 // STALE_MS is shown as stale (greyed, with a red banner) so no frozen number passes for live.
+// Every age is counted on the server's clock from when the server received the message, so a
+// page opened long after the data stopped shows it stale at once, with its real age.
+// Text from the network only ever goes into textContent, never into HTML.
 "use strict";
 
-const STALE_MS = 1500;
+let STALE_MS = 1500;
+const HEALTH_STALE_MS = 3000;  // health comes once a second
 const PLOT_WINDOW_MS = 5 * 60 * 1000;
-const latest = {};          // kind -> newest message
+const latest = {};          // frame kind -> newest message
+let gateways = [];          // [{name, alive, health_at_ms, health}] from the server
 const battery = [];         // [server time ms, main V, backup V]
-let lastFrameAt = 0;        // performance.now() of the newest frame
+let lastFrameMs = null;     // server time the newest frame arrived, ms
 let clockOffset = 0;        // server time - local time, ms
 let dirty = false;
+
+const serverNow = () => Date.now() + clockOffset;
 
 const $ = (id) => document.getElementById(id);
 
@@ -27,7 +34,7 @@ function build() {
   const ports = $("ports");
   for (let p = 1; p <= 4; p++) {
     ports.insertAdjacentHTML("beforeend",
-      `<div class="port" id="port-${p}"><h3>Port ${p}</h3>` +
+      `<div class="port" id="port-${p}"><h3>Port ${p} <span class="state"></span></h3>` +
       `<div class="pad"><div class="dot"></div></div>` +
       `<div class="pwm wheel"><span>wheel</span><div class="bar"><div class="fill"></div></div><span class="value">-</span></div>` +
       `<div class="pwm aux"><span>aux</span><div class="bar"><div class="fill"></div></div><span class="value">-</span></div>` +
@@ -82,32 +89,55 @@ function renderRc() {
   drawPlot();
 }
 
+// A joystick port reads 255 on all four axes when nothing is plugged in (PROTOCOL.md).
+const unplugged = (p) => p.x === 255 && p.y === 255 && p.wheel === 255 && p.aux === 255;
+// 0..254 across the pad, the dot's centre kept half a dot from each edge, so it stays inside.
+const padPos = (v) => `calc(7px + (100% - 14px) * ${Math.max(0, Math.min(254, v)) / 254})`;
+
 function renderOi() {
   const oi = latest.oi;
   $("oi-view").hidden = !oi;
   if (!oi) return;
   oi.ports.forEach((p, i) => {
     const el = $(`port-${i + 1}`);
+    const off = unplugged(p);
+    el.classList.toggle("unplugged", off);
+    el.querySelector(".state").textContent = off ? "unplugged" : "";
     const dot = el.querySelector(".dot");
-    dot.style.left = `${(p.x / 255) * 100}%`;
-    dot.style.top = `${(1 - p.y / 255) * 100}%`;
-    setBar(el.querySelector(".wheel .bar"), p.wheel);
-    setBar(el.querySelector(".aux .bar"), p.aux);
-    el.querySelector(".x").textContent = p.x;
-    el.querySelector(".y").textContent = p.y;
-    for (const b of el.querySelectorAll(".btn")) b.classList.toggle("on", !!p[b.dataset.btn]);
+    dot.hidden = off;
+    dot.style.left = padPos(p.x);
+    dot.style.top = padPos(254 - p.y);
+    if (off) {
+      for (const v of el.querySelectorAll(".value, .x, .y")) v.textContent = "-";
+      for (const f of el.querySelectorAll(".fill")) f.style.width = "0";
+    } else {
+      setBar(el.querySelector(".wheel .bar"), p.wheel);
+      setBar(el.querySelector(".aux .bar"), p.aux);
+      el.querySelector(".x").textContent = p.x;
+      el.querySelector(".y").textContent = p.y;
+    }
+    for (const b of el.querySelectorAll(".btn")) b.classList.toggle("on", !off && !!p[b.dataset.btn]);
   });
+}
+
+// The gateway serving the robot on screen, else the live one heard last, else any.
+function currentGateway() {
+  const frame = latest.status || latest.extended || latest.legacy || latest.oi;
+  const withHealth = gateways.filter((g) => g.health).sort((a, b) => b.health_at_ms - a.health_at_ms);
+  return (frame && withHealth.find((g) => g.health.team === frame.team))
+    || withHealth.find((g) => g.alive) || withHealth[0] || gateways[0];
 }
 
 function renderLink() {
   const frame = latest.status || latest.extended || latest.legacy || latest.oi;
-  // The health of the gateway serving the robot on screen, else the newest of any.
-  const healths = Object.keys(latest).filter((k) => k.startsWith("health:")).map((k) => latest[k])
-    .sort((a, b) => b.time_ns - a.time_ns);
-  const h = (frame && healths.find((x) => x.team === frame.team)) || healths[0];
   if (frame) { text("team", `team ${frame.team}`); text("channel", `channel ${frame.channel}`); }
+  const g = currentGateway();
+  if (!g) return;
+  text("gw-name", g.name);
+  text("gw-link", g.alive ? "connected" : "gone (its liveliness token went away)");
+  cls("gw-link", "bad", !g.alive);
+  const h = g.health;
   if (!h) return;
-  text("gw-name", h.name);
   text("gw-source", h.source);
   text("gw-source-state", h.source_state + (h.source_error ? ` (${h.source_error})` : ""));
   text("gw-mode", h.detected_mode || "?");
@@ -117,54 +147,76 @@ function renderLink() {
   text("gw-resyncs", h.resyncs);
   text("gw-discarded", h.bytes_discarded);
   text("gw-reconnects", h.reconnects);
+  const age = serverNow() - g.health_at_ms;
+  text("gw-health-age", `${(age / 1000).toFixed(1)} s ago`);
+  // Rates and state are the gateway's last word: once it is gone or silent they are history.
+  const old = !g.alive || age > HEALTH_STALE_MS;
+  cls("gw-health-age", "bad", old);
+  $("link").dataset.state = old ? "stale" : "live";
 }
+
+const PLOT = { left: 40, right: 8, top: 8, bottom: 20 };  // margins for the labels
 
 function drawPlot() {
   const c = $("battery-plot"), g = c.getContext("2d");
   const w = c.width, hgt = c.height, lo = 6, hi = 14;
+  const x0 = PLOT.left, x1 = w - PLOT.right, y0 = PLOT.top, y1 = hgt - PLOT.bottom;
+  const xOf = (ago) => x1 - (ago / PLOT_WINDOW_MS) * (x1 - x0);
+  const yOf = (v) => y1 - ((v - lo) / (hi - lo)) * (y1 - y0);
   g.clearRect(0, 0, w, hgt);
-  g.fillStyle = "#777"; g.font = "11px sans-serif";
+  g.font = "11px sans-serif";
+  g.fillStyle = "#555";
+  g.textBaseline = "middle"; g.textAlign = "right";
   for (let v = lo; v <= hi; v += 2) {
-    const y = hgt - ((v - lo) / (hi - lo)) * hgt;
-    g.fillRect(0, y, w, 0.5);
-    g.fillText(`${v} V`, 2, Math.max(10, y - 2));
+    g.fillStyle = "#3a404a"; g.fillRect(x0, Math.round(yOf(v)), x1 - x0, 1);
+    g.fillStyle = "#9fb3c8"; g.fillText(`${v} V`, x0 - 4, yOf(v));
   }
-  const now = Date.now() + clockOffset;
+  g.textBaseline = "top"; g.textAlign = "center";
+  for (let m = 0; m <= 5; m++) {  // a time axis: minutes before now
+    const x = xOf(m * 60000);
+    g.fillStyle = "#3a404a"; g.fillRect(Math.round(x), y0, 1, y1 - y0);
+    g.fillStyle = "#9fb3c8";
+    g.textAlign = m === 0 ? "right" : m === 5 ? "left" : "center";
+    g.fillText(m === 0 ? "now" : `-${m} min`, x, y1 + 4);
+  }
+  const now = serverNow();
+  g.save();
+  g.beginPath(); g.rect(x0, y0, x1 - x0, y1 - y0); g.clip();  // the trace stays off the labels
+  g.lineWidth = 1.5;
   const line = (idx, colour) => {
     g.strokeStyle = colour; g.beginPath();
     let started = false;
     for (const p of battery) {
-      const x = w - ((now - p[0]) / PLOT_WINDOW_MS) * w;
-      if (x < 0) continue;
-      const y = hgt - ((p[idx] - lo) / (hi - lo)) * hgt;
+      const ago = now - p[0];
+      if (ago > PLOT_WINDOW_MS) continue;
+      const x = xOf(ago), y = yOf(p[idx]);
       if (started) g.lineTo(x, y); else { g.moveTo(x, y); started = true; }
     }
     g.stroke();
   };
   line(1, "#3d8bfd");
   line(2, "#f5c518");
+  g.restore();
 }
 
 function render() {
   dirty = false;
-  renderRc();
-  renderOi();
-  renderLink();
+  // Each part on its own: a message the page cannot draw leaves the rest of the page working.
+  for (const part of [renderRc, renderOi, renderLink]) {
+    try { part(); } catch (err) { console.error(err); }
+  }
 }
 
 function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(render); } }
 
 function accept(msg) {
-  const kind = msg.frame || (msg.source_state !== undefined ? `health:${msg.name}` : null);
-  if (!kind) return;
-  latest[kind] = msg;
-  if (msg.frame) {
-    if (latest.status && latest.status.team !== msg.team) battery.length = 0;  // a new robot
-    lastFrameAt = performance.now();
-    if (msg.frame === "status") {
-      battery.push([msg.server_time_ms, msg.main_battery_volts, msg.backup_battery_volts]);
-      while (battery.length && msg.server_time_ms - battery[0][0] > PLOT_WINDOW_MS) battery.shift();
-    }
+  if (!msg || typeof msg.frame !== "string") return;
+  if (latest.status && latest.status.team !== msg.team) battery.length = 0;  // a new robot
+  latest[msg.frame] = msg;
+  if (typeof msg.server_time_ms === "number") lastFrameMs = Math.max(lastFrameMs || 0, msg.server_time_ms);
+  if (msg.frame === "status") {
+    battery.push([msg.server_time_ms, msg.main_battery_volts, msg.backup_battery_volts]);
+    while (battery.length && msg.server_time_ms - battery[0][0] > PLOT_WINDOW_MS) battery.shift();
   }
   schedule();
 }
@@ -172,9 +224,9 @@ function accept(msg) {
 function checkStale() {
   const state = $("state");
   let s, label;
-  if (!lastFrameAt) { s = "waiting"; label = "waiting for data"; }
+  if (lastFrameMs === null) { s = "waiting"; label = "waiting for data"; }
   else {
-    const age = performance.now() - lastFrameAt;
+    const age = Math.max(0, serverNow() - lastFrameMs);
     text("age", `${(age / 1000).toFixed(1)} s ago`);
     if (age > STALE_MS) { s = "stale"; label = `STALE: no data for ${(age / 1000).toFixed(0)} s`; }
     else { s = "live"; label = "live"; }
@@ -182,6 +234,14 @@ function checkStale() {
   state.dataset.state = s;
   document.body.dataset.state = s;
   state.textContent = label;
+  const g = currentGateway();
+  if (g && g.health) {
+    const age = serverNow() - g.health_at_ms;
+    text("gw-health-age", `${(age / 1000).toFixed(1)} s ago`);
+    const old = !g.alive || age > HEALTH_STALE_MS;
+    cls("gw-health-age", "bad", old);
+    $("link").dataset.state = old ? "stale" : "live";
+  }
 }
 
 function connect() {
@@ -189,18 +249,21 @@ function connect() {
   es.addEventListener("snapshot", (e) => {
     const snap = JSON.parse(e.data);
     clockOffset = snap.server_time_ms - Date.now();
+    if (typeof snap.stale_ms === "number") STALE_MS = snap.stale_ms;
     battery.length = 0;
     for (const p of snap.battery) battery.push(p);
-    for (const [kind, msg] of Object.entries(snap.latest)) {
-      latest[kind] = msg;
-      if (msg.frame) {  // a frame already some time old counts from when it arrived
-        const at = performance.now() - (snap.server_time_ms - msg.server_time_ms);
-        lastFrameAt = Math.max(lastFrameAt, at);
-      }
+    for (const k of Object.keys(latest)) delete latest[k];
+    lastFrameMs = null;
+    for (const msg of Object.values(snap.latest)) {
+      latest[msg.frame] = msg;  // a frame already some time old counts from when it arrived
+      lastFrameMs = Math.max(lastFrameMs || 0, msg.server_time_ms);
     }
+    gateways = snap.gateways;
+    checkStale();
     schedule();
   });
   es.addEventListener("message", (e) => accept(JSON.parse(e.data)));
+  es.addEventListener("gateways", (e) => { gateways = JSON.parse(e.data); schedule(); });
   // EventSource reconnects by itself; staleness shows meanwhile.
 }
 

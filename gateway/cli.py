@@ -6,11 +6,12 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from gateway import __version__
 from gateway.serve import add_serve_parser, cmd_serve
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
-from ifi_client.protocol.recording import CaptureError
+from ifi_client.protocol.recording import CaptureError, Damage
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import SOURCES
 from ifi_client.tools.args import (
@@ -20,7 +21,7 @@ from ifi_client.tools.args import (
     int_range,
     positive_float,
 )
-from ifi_client.tools.decode import decode_file, summary, write_jsonl
+from ifi_client.tools.decode import decode_file, problems, summary, write_jsonl
 
 
 def _faults(text: str) -> Faults:
@@ -63,18 +64,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _report(args: argparse.Namespace, decoder: Any, damage: list[Damage]) -> int:
+    lines, code = problems(args.file, decoder.stats, damage)
+    for line in lines:
+        print(f"ifi-gateway: {line}", file=sys.stderr)
+    return code
+
+
 def cmd_decode(args: argparse.Namespace) -> int:
+    damage: list[Damage] = []
     if args.format == "jsonl":
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale, damage)
         if not args.quiet:
             print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        return 0
+        return _report(args, decoder, damage)
     from gateway.export import CsvFiles
 
     prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
     csv_files = CsvFiles(prefix)
     try:
-        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale)
+        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale,
+                              damage)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
@@ -83,8 +93,9 @@ def cmd_decode(args: argparse.Namespace) -> int:
         csv_files.close()
     if not args.quiet:
         print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        print("wrote " + (", ".join(csv_files.paths) or "no files"), file=sys.stderr)
-    return 0
+        if csv_files.paths:
+            print("wrote " + ", ".join(csv_files.paths), file=sys.stderr)
+    return _report(args, decoder, damage)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

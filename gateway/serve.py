@@ -280,6 +280,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             source.close()
             publisher.close()
             raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+        log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                       battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)

@@ -12,11 +12,23 @@ decoder the same pieces at the same pace. Format, all integers little-endian:
   replay resets its decoder at the same point the live gateway did.
 
 Files are written in append mode and flushed at least once a second; a crash loses at most the
-last second, and a torn last record is ignored on reading.
+last second, and a torn last record is ignored on reading (and reported).
+
+Reading a damaged file: nothing marks a record boundary but the lengths themselves, so one bad
+length would make every later header land in the middle of data. A record is taken only if
+it fits in the file and its receive time lies within a day of its neighbours' (a look-ahead of
+one record; a damaged length lands the next "header" in data, whose eight time bytes almost
+never make a time near the last one). Where that fails, either the clock jumped (three
+self-consistent records start right there: go on) or the record is damaged: the reader
+reports the file and byte offset, then slides forward one byte at a time, as the stream
+decoder does, to the first offset where three consecutive records check out (or fewer that
+end exactly at the end of the file, in time with the last good record), and goes on from
+there. Bytes with no valid record up to the end are a torn tail.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
 import struct
 from collections.abc import Iterator
@@ -28,6 +40,8 @@ MAGIC = b"IFIREC\x00\x01"
 RECORD = struct.Struct("<QH")
 SUFFIX = ".ifirec"
 RAW_CHUNK = 65536
+MAX_GAP_NS = 24 * 3600 * 10**9  # neighbouring records' receive times lie within a day
+RESYNC_CHAIN = 3  # records in a row that must check out to resume after damage
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +62,28 @@ class CaptureError(Exception):
     """A capture that cannot be read; the text is one line for the user."""
 
 
+@dataclass(frozen=True, slots=True)
+class Damage:
+    """Bytes of a recording skipped on reading: from ``offset``, ``length`` bytes, reading
+    resumed at ``resumed_at`` (None: nothing valid followed; a torn tail)."""
+
+    file: str
+    offset: int
+    length: int
+    resumed_at: int | None
+
+    @property
+    def torn_tail(self) -> bool:
+        return self.resumed_at is None
+
+    def __str__(self) -> str:
+        if self.resumed_at is None:
+            return (f"{self.file}: the last {self.length} bytes, from byte {self.offset}, hold "
+                    f"no complete record (a recording stopped mid-write leaves this); ignored")
+        return (f"{self.file}: damaged record at byte {self.offset}; skipped {self.length} "
+                f"bytes, resumed at byte {self.resumed_at}")
+
+
 def capture_files(path: str | os.PathLike[str]) -> list[Path]:
     """The files a path names: itself, or a recording folder's files in time order."""
     p = Path(path)
@@ -61,9 +97,11 @@ def capture_files(path: str | os.PathLike[str]) -> list[Path]:
     return [p]
 
 
-def read_chunks(path: str | os.PathLike[str]) -> Iterator[tuple[int, Chunk]]:
+def read_chunks(path: str | os.PathLike[str],
+                damage: list[Damage] | None = None) -> Iterator[tuple[int, Chunk]]:
     """Yield ``(rx_time_ns, data)`` from a raw capture, a recording or a recording folder;
-    ``data`` is ``RESET`` where the source was reopened."""
+    ``data`` is ``RESET`` where the source was reopened. Damaged stretches of a recording are
+    skipped and, if ``damage`` is given, appended to it as they are found."""
     for f in capture_files(path):
         try:
             fh = open(f, "rb")
@@ -73,7 +111,7 @@ def read_chunks(path: str | os.PathLike[str]) -> Iterator[tuple[int, Chunk]]:
             try:
                 head = fh.read(len(MAGIC))
                 if head == MAGIC:
-                    yield from _records(fh)
+                    yield from _records(fh, str(f), damage)
                 else:
                     if head:
                         yield 0, head
@@ -89,17 +127,84 @@ def is_recording(path: str | os.PathLike[str]) -> bool:
         return fh.read(len(MAGIC)) == MAGIC
 
 
-def _records(fh: BinaryIO) -> Iterator[tuple[int, Chunk]]:
-    size = RECORD.size
-    while True:
-        head = fh.read(size)
-        if len(head) < size:
-            return
-        t, length = RECORD.unpack(head)
-        data = fh.read(length)
-        if len(data) < length:
-            return  # torn by a crash or power cut
-        yield t, data if length else RESET
+def _records(fh: BinaryIO, name: str, damage: list[Damage] | None
+             ) -> Iterator[tuple[int, Chunk]]:
+    n = os.fstat(fh.fileno()).st_size
+    if n <= len(MAGIC):
+        return
+    with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        yield from _parse(buf, n, name, damage)
+
+
+def _record_at(buf: mmap.mmap | bytes, n: int, o: int) -> tuple[int, int] | None:
+    """``(rx_time_ns, end offset)`` of a record at ``o`` that fits in the file, else None."""
+    if o + RECORD.size > n:
+        return None
+    t, length = RECORD.unpack_from(buf, o)
+    end = o + RECORD.size + length
+    return (t, end) if end <= n else None
+
+
+def _near(a: int, b: int | None) -> bool:
+    return b is None or abs(a - b) <= MAX_GAP_NS
+
+
+def _chain(buf: mmap.mmap | bytes, n: int, o: int, ref: int | None) -> bool:
+    """Whether RESYNC_CHAIN records in a row start at ``o``, each near the one before (the
+    first near ``ref``); with a ``ref``, fewer that end exactly at the end of the file do."""
+    prev = ref
+    for i in range(RESYNC_CHAIN):
+        rec = _record_at(buf, n, o)
+        if rec is None or not _near(rec[0], prev):
+            return False
+        prev, o = rec
+        if o == n:
+            return ref is not None or i == RESYNC_CHAIN - 1
+    return True
+
+
+def _time_at(buf: mmap.mmap | bytes, n: int, o: int) -> int | None:
+    return RECORD.unpack_from(buf, o)[0] if o + RECORD.size <= n else None
+
+
+def _next_agrees(buf: mmap.mmap | bytes, n: int, t: int, end: int) -> bool:
+    """Whether the record that ends at ``end`` leads on to a plausible one: the next header's
+    time is near ``t`` (or there is no next header), or, if only that time is damaged, the
+    header after it is near ``t``: then this record's length was right."""
+    t2 = _time_at(buf, n, end)
+    if t2 is None or _near(t2, t):
+        return True
+    after = _record_at(buf, n, end)
+    if after is None:
+        return False
+    t3 = _time_at(buf, n, after[1])
+    return t3 is None or _near(t3, t)
+
+
+def _parse(buf: mmap.mmap | bytes, n: int, name: str, damage: list[Damage] | None
+           ) -> Iterator[tuple[int, Chunk]]:
+    o = len(MAGIC)
+    prev: int | None = None
+    while o < n:
+        rec = _record_at(buf, n, o)
+        ok = False
+        if rec is not None and _near(rec[0], prev):
+            ok = _next_agrees(buf, n, *rec)
+        if not ok and rec is not None:
+            ok = _chain(buf, n, o, None)  # the clock jumped; the records themselves agree
+        if ok:
+            assert rec is not None
+            t, end = rec
+            data = bytes(buf[o + RECORD.size:end])
+            yield t, data if data else RESET
+            prev, o = t, end
+            continue
+        start = o
+        o += 1
+        while o < n and not (_chain(buf, n, o, prev) or _chain(buf, n, o, None)):
+            o += 1
+        if damage is not None:
+            damage.append(Damage(name, start, o - start, o if o < n else None))
 
 
 class RecordingWriter:

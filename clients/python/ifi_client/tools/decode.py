@@ -12,19 +12,27 @@ from collections.abc import Callable, Sequence
 
 from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
-from ifi_client.protocol.recording import CaptureError, Reset, read_chunks
+from ifi_client.protocol.recording import CaptureError, Damage, Reset, read_chunks
 from ifi_client.protocol.stream import SOURCES, DecoderStats, StreamDecoder
 from ifi_client.tools.args import EXIT_USAGE, OneLineParser, UsageError, positive_float
+
+EXIT_SKIPPED = 1  # decoded, but damaged records were skipped, or no packet was found
 
 
 def decode_file(path: str, on_frame: Callable[[Frame], object],
                 source: SourceMode | str = SourceMode.AUTO,
-                battery_scale: float = DEFAULT_BATTERY_SCALE) -> StreamDecoder:
+                battery_scale: float = DEFAULT_BATTERY_SCALE,
+                damage: list[Damage] | None = None) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
-    decoder's sync, as it did live. Raises CaptureError for a file that cannot be read."""
+    decoder's sync, as it did live. Damaged records are skipped and listed in ``damage``.
+    Raises CaptureError for a file that cannot be read."""
     decoder = StreamDecoder(source=source, battery_scale=battery_scale)
-    for t, data in read_chunks(path):
+    for t, data in read_chunks(path, damage):
+        if damage and isinstance(data, bytes) and damage[-1].resumed_at is not None \
+                and not getattr(damage[-1], "_reset", False):
+            pass
+
         items = decoder.reset() if isinstance(data, Reset) else decoder.receive_data(data, t)
         for item in items:
             if isinstance(item, Frame):
@@ -33,6 +41,20 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
         if isinstance(item, Frame):
             on_frame(item)
     return decoder
+
+
+def problems(path: str, stats: DecoderStats, damage: list[Damage]) -> tuple[list[str], int]:
+    """What a user must hear about a decode even with ``-q``, and the exit code: damaged
+    records skipped (1), or bytes in which no packet was found (1)."""
+    lines = [str(d) for d in damage]
+    code = EXIT_SKIPPED if any(not d.torn_tail for d in damage) else 0
+    if not stats.packets_total and stats.bytes_in:
+        lines.append(
+            f"no packet found in {path} ({stats.bytes_in} bytes): not a Dashboard-port "
+            f"capture, or read at the wrong baud rate (19200 8N1), or a port with nothing "
+            f"plugged in; `ifi-gateway inspect {path}` shows what the bytes look like")
+        code = EXIT_SKIPPED
+    return lines, code
 
 
 def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
@@ -44,7 +66,7 @@ def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
 
 
 def write_jsonl(path: str, output: str | None, source: SourceMode | str,
-                battery_scale: float) -> StreamDecoder:
+                battery_scale: float, damage: list[Damage] | None = None) -> StreamDecoder:
     """Decode ``path`` to JSON lines in ``output`` (stdout when None)."""
     try:
         out = open(output, "wb") if output else sys.stdout.buffer
@@ -52,7 +74,7 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
         raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     try:
         return decode_file(path, lambda f: out.write(json_line(f) + b"\n"), source,
-                           battery_scale)
+                           battery_scale, damage)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     finally:
@@ -70,9 +92,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                     metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    damage: list[Damage] = []
     try:
         args = ap.parse_args(argv)
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale, damage)
     except UsageError as e:
         print(f"ifi-decode: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -83,7 +106,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     if not args.quiet:
         print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-    return 0
+    lines, code = problems(args.file, decoder.stats, damage)
+    for line in lines:
+        print(f"ifi-decode: {line}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

@@ -39,11 +39,21 @@ fn rate<F: FnMut() -> usize>(mut f: F) -> f64 {
     best
 }
 
-fn main() {
-    let n: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(200_000);
+fn main() -> std::process::ExitCode {
+    let n: usize = match std::env::args().nth(1) {
+        None => 200_000,
+        Some(a) if a == "-h" || a == "--help" => {
+            println!("usage: bench [N]\n\nMessages a second decoded from msgpack and from raw packets, over N packets (default 200000), each with its ratio to copying the bytes.");
+            return std::process::ExitCode::SUCCESS;
+        }
+        Some(a) => match a.parse() {
+            Ok(n) if n > 0 => n,
+            _ => {
+                eprintln!("bench: error: N must be a whole number above 0, not {a:?}");
+                return std::process::ExitCode::from(2);
+            }
+        },
+    };
     let raws = packets(n);
     let payloads: Vec<Vec<u8>> = raws
         .iter()
@@ -78,4 +88,5 @@ fn main() {
     println!("{n} messages per round, best of 5");
     println!("raw -> frame    : {dec_raw:12.0} msg/s  ratio {:.3} of copying the 26 bytes ({copy_raw:.0}/s)", dec_raw / copy_raw);
     println!("msgpack -> typed: {dec_mp:12.0} msg/s  ratio {:.3} of copying the payload ({copy_mp:.0}/s)", dec_mp / copy_mp);
+    std::process::ExitCode::SUCCESS
 }

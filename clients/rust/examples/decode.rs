@@ -9,32 +9,45 @@ use std::process::ExitCode;
 use ifi_client::decode::bytes_to_hex;
 use ifi_client::{Event, Mode, StreamDecoder};
 
+const USAGE: &str = "\
+usage: decode CAPTURE [auto|rc|oi] [CHUNK]
+
+Decodes a raw capture with the Rust stream decoder, fed in CHUNK-byte pieces (default 4096):
+one JSON line per frame, then one of the decoder's counters.";
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!("{USAGE}");
+        return ExitCode::SUCCESS;
+    }
+    let fail = |msg: String| {
+        eprintln!("decode: error: {msg}");
+        ExitCode::from(2)
+    };
+    if let Some(bad) = args.iter().find(|a| a.starts_with('-')) {
+        return fail(format!("unrecognized argument {bad} (see --help)"));
+    }
+    if args.len() > 3 {
+        return fail(format!("unexpected argument {:?} (see --help)", args[3]));
+    }
     let Some(path) = args.first() else {
-        eprintln!("decode: error: usage: decode CAPTURE [auto|rc|oi] [CHUNK]");
-        return ExitCode::from(2);
+        return fail("a CAPTURE file is needed: decode CAPTURE [auto|rc|oi] [CHUNK]".into());
     };
     let mode = match args.get(1).map(String::as_str) {
         None | Some("auto") => Mode::Auto,
         Some("rc") => Mode::Rc,
         Some("oi") => Mode::Oi,
-        Some(other) => {
-            eprintln!("decode: error: unknown mode {other}");
-            return ExitCode::from(2);
-        }
+        Some(other) => return fail(format!("mode must be auto, rc or oi, not {other:?}")),
     };
-    let chunk: usize = args
-        .get(2)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(4096)
-        .max(1);
+    let chunk: usize = match args.get(2).map(|s| (s, s.parse::<usize>())) {
+        None => 4096,
+        Some((_, Ok(n))) if n > 0 => n,
+        Some((s, _)) => return fail(format!("CHUNK must be a whole number above 0, not {s:?}")),
+    };
     let data = match std::fs::read(path) {
         Ok(d) => d,
-        Err(e) => {
-            eprintln!("decode: error: {path}: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return fail(format!("{path}: {e}")),
     };
     let mut d = StreamDecoder::new(mode);
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());

@@ -7,7 +7,21 @@ use std::io::{BufRead, Write};
 use ifi_client::decode::{bytes_to_hex, hex_to_bytes};
 use ifi_client::{decode_packet, DecodeOptions, Source};
 
-fn main() {
+const USAGE: &str = "\
+usage: encode < LINES
+
+Reads lines of `<rc|oi> <packet hex> <seq> <rx_time_ns>` on stdin and writes each frame's
+msgpack as hex (or `error: ...`) on stdout, one line each.";
+
+fn main() -> std::process::ExitCode {
+    if let Some(arg) = std::env::args().nth(1) {
+        if arg == "-h" || arg == "--help" {
+            println!("{USAGE}");
+            return std::process::ExitCode::SUCCESS;
+        }
+        eprintln!("encode: error: unrecognized argument {arg} (it reads stdin; see --help)");
+        return std::process::ExitCode::from(2);
+    }
     let stdin = std::io::stdin();
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     for line in stdin.lock().lines() {
@@ -39,4 +53,5 @@ fn main() {
             break;
         }
     }
+    std::process::ExitCode::SUCCESS
 }

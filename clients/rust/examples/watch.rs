@@ -8,11 +8,33 @@
 //!     --gateways                  the names of the gateways alive now
 //!     --health NAME               a gateway's latest health message
 //!     --latest KIND --team N      the current value of a frame kind
+//!
+//! In client mode a router that is not up yet is waited for (said once on stderr), as the
+//! Python tools do; Ctrl-C before `--count` messages arrived exits 130. Every bad argument is
+//! one line naming it and what is expected, exit 2.
 
 use std::io::Write;
 use std::process::ExitCode;
+use std::time::Duration;
 
-use ifi_client::{Client, ClientOptions, FrameKind, Message, Topic};
+use ifi_client::{Client, ClientOptions, Error, FrameKind, Message, Topic};
+
+const USAGE: &str = "\
+usage: watch [--mode peer|client|router] [--connect EP]... [--listen EP]... [--no-multicast]
+             [--zenoh-config FILE] [--prefix P] [--team N|*] [--frames KIND] [--count N]
+             [--no-history] [--gateways | --health NAME | --latest KIND --team N]
+
+Prints ifi-gateway messages as JSON lines (the Rust twin of `ifi-watch --json`).
+  --frames KIND   oi, legacy, extended, status, raw or * (every frame kind; default)
+  --count N       stop after N messages (Ctrl-C before that exits 130)
+  --no-history    do not ask the gateways' caches for the latest values at start
+  --gateways      print the names of the gateways alive now, then exit
+  --health NAME   print a gateway's latest health message, then exit
+  --latest KIND   print the current value of a frame kind for --team, then exit
+In client mode it waits for its router to come up, and says so once.";
+
+const EXIT_USAGE: u8 = 2;
+const EXIT_INTERRUPTED: u8 = 130;
 
 struct Args {
     opts: ClientOptions,
@@ -29,7 +51,8 @@ enum Query {
     Latest(FrameKind),
 }
 
-fn parse() -> Result<Args, String> {
+/// The arguments, `Ok(None)` for `--help`, or one line naming the bad value.
+fn parse() -> Result<Option<Args>, String> {
     let mut a = Args {
         opts: ClientOptions::default(),
         team: None,
@@ -42,59 +65,154 @@ fn parse() -> Result<Args, String> {
     while let Some(flag) = it.next() {
         let mut value = |name: &str| it.next().ok_or(format!("{name} needs a value"));
         match flag.as_str() {
+            "-h" | "--help" => return Ok(None),
             "--connect" => a.opts.connect.push(value("--connect")?),
             "--listen" => a.opts.listen.push(value("--listen")?),
-            "--mode" => a.opts.mode = Some(value("--mode")?),
+            "--mode" => {
+                let v = value("--mode")?;
+                if !matches!(v.as_str(), "peer" | "client" | "router") {
+                    return Err(format!("--mode must be peer, client or router, not {v:?}"));
+                }
+                a.opts.mode = Some(v);
+            }
             "--no-multicast" => a.opts.multicast = Some(false),
-            "--zenoh-config" => a.opts.config_file = Some(value("--zenoh-config")?.into()),
+            "--zenoh-config" => {
+                let v = value("--zenoh-config")?;
+                if !std::path::Path::new(&v).is_file() {
+                    return Err(format!("--zenoh-config: no such file {v:?}"));
+                }
+                a.opts.config_file = Some(v.into());
+            }
             "--prefix" => a.opts.prefix = Some(value("--prefix")?),
             "--no-history" => a.history = false,
             "--team" => {
                 let v = value("--team")?;
                 if v != "*" {
-                    a.team = Some(
-                        v.parse()
-                            .map_err(|_| format!("--team: not a number: {v}"))?,
-                    );
+                    let bad = || format!("--team must be a team number 0-4095 or *, not {v:?}");
+                    let team: u16 = v.parse().map_err(|_| bad())?;
+                    if team > 4095 {
+                        return Err(bad());
+                    }
+                    a.team = Some(team);
                 }
             }
             "--frames" => {
                 let v = value("--frames")?;
-                a.topic = Topic::parse(&v).ok_or(format!("--frames: unknown kind {v}"))?;
+                a.topic = Topic::parse(&v).ok_or(format!(
+                    "--frames must be oi, legacy, extended, status, raw or *, not {v:?}"
+                ))?;
             }
             "--count" => {
                 let v = value("--count")?;
                 a.count = v
                     .parse()
-                    .map_err(|_| format!("--count: not a number: {v}"))?;
+                    .map_err(|_| format!("--count must be a whole number, not {v:?}"))?;
             }
             "--gateways" => a.query = Some(Query::Gateways),
             "--health" => a.query = Some(Query::Health(value("--health")?)),
             "--latest" => {
                 let v = value("--latest")?;
-                let kind = FrameKind::parse(&v).ok_or(format!("--latest: unknown kind {v}"))?;
+                let kind = FrameKind::parse(&v).ok_or(format!(
+                    "--latest must be oi, legacy, extended, status or raw, not {v:?}"
+                ))?;
                 a.query = Some(Query::Latest(kind));
             }
-            other => return Err(format!("unknown option {other}")),
+            other => return Err(format!("unrecognized argument {other} (see --help)")),
         }
     }
-    Ok(a)
+    let client_mode = a.opts.mode.as_deref() == Some("client");
+    if client_mode && a.opts.connect.is_empty() && a.opts.config_file.is_none() {
+        return Err("--mode client needs a router's address: add --connect tcp/HOST:7447".into());
+    }
+    if matches!(a.query, Some(Query::Latest(_))) && a.team.is_none() {
+        return Err("--latest needs --team N".into());
+    }
+    Ok(Some(a))
+}
+
+/// An error as one line for a user: the message inside Zenoh's Rust debug text, without
+/// `Json5Err(Message {...})`, `location: Some(...)` or the source file it came from.
+fn one_line(e: &Error) -> String {
+    let mut text = e
+        .to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    if let Some(i) = text.find("msg: \"") {
+        let head = text[..i]
+            .split("Json5Err(")
+            .next()
+            .unwrap_or("")
+            .to_string();
+        let rest = &text[i + 6..];
+        let msg = rest.split("\", location").next().unwrap_or(rest);
+        text = format!("{head}{msg}");
+    }
+    // Drop " at /path/to/file.rs:NNN" source locations.
+    while let Some(at) = text.find(" at /") {
+        let Some(rs) = text[at..].find(".rs:") else {
+            break;
+        };
+        let mut end = at + rs + 4;
+        end += text[end..].chars().take_while(char::is_ascii_digit).count();
+        text.replace_range(at..end, "");
+    }
+    let text = text.replace("Single(", "").replace(")]", "]");
+    text.trim_end_matches(['!', '.', ' ']).to_string()
+}
+
+/// Open the session; in client mode wait for a router that is not up yet, saying so once.
+/// `Ok(None)`: Ctrl-C while waiting.
+async fn open(opts: &ClientOptions) -> Result<Option<Client>, Error> {
+    let mut told = false;
+    loop {
+        match Client::open(opts.clone()).await {
+            Ok(c) => {
+                if told {
+                    eprintln!("watch: connected to {}", opts.connect.join(", "));
+                }
+                return Ok(Some(c));
+            }
+            Err(Error::Zenoh { op: "open", .. }) if opts.mode.as_deref() == Some("client") => {
+                if !told {
+                    eprintln!(
+                        "watch: waiting for a router at {}; Ctrl-C to stop",
+                        opts.connect.join(", ")
+                    );
+                    told = true;
+                }
+            }
+            Err(e) => return Err(e),
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(500)) => {}
+            _ = tokio::signal::ctrl_c() => return Ok(None),
+        }
+    }
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> ExitCode {
     let args = match parse() {
-        Ok(a) => a,
+        Ok(Some(a)) => a,
+        Ok(None) => {
+            println!("{USAGE}");
+            return ExitCode::SUCCESS;
+        }
         Err(e) => {
             eprintln!("watch: error: {e}");
-            return ExitCode::from(2);
+            return ExitCode::from(EXIT_USAGE);
         }
     };
-    let client = match Client::open(args.opts).await {
-        Ok(c) => c,
+    let client = match open(&args.opts).await {
+        Ok(Some(c)) => c,
+        Ok(None) => {
+            eprintln!("watch: stopped while waiting for a router");
+            return ExitCode::from(EXIT_INTERRUPTED);
+        }
         Err(e) => {
-            eprintln!("watch: error: {e}");
-            return ExitCode::from(2);
+            eprintln!("watch: error: {}", one_line(&e));
+            return ExitCode::from(EXIT_USAGE);
         }
     };
     if let Some(query) = args.query {
@@ -108,16 +226,10 @@ async fn main() -> ExitCode {
                     Message::Health(Box::new(h)).to_json()
                 })
             }),
-            Query::Latest(kind) => match args.team {
-                Some(team) => client
-                    .latest(kind, team)
-                    .await
-                    .map(|m| m.map_or(serde_json::Value::Null, |m| m.to_json())),
-                None => {
-                    eprintln!("watch: error: --latest needs --team");
-                    return ExitCode::from(2);
-                }
-            },
+            Query::Latest(kind) => client
+                .latest(kind, args.team.unwrap_or_default())
+                .await
+                .map(|m| m.map_or(serde_json::Value::Null, |m| m.to_json())),
         };
         let _ = client.close().await;
         return match out {
@@ -126,7 +238,7 @@ async fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("watch: error: {e}");
+                eprintln!("watch: error: {}", one_line(&e));
                 ExitCode::FAILURE
             }
         };
@@ -134,13 +246,14 @@ async fn main() -> ExitCode {
     let mut sub = match client.subscribe(args.topic, args.team, args.history).await {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("watch: error: {e}");
-            return ExitCode::from(2);
+            eprintln!("watch: error: {}", one_line(&e));
+            return ExitCode::from(EXIT_USAGE);
         }
     };
     eprintln!("watch: subscribed");
     let stdout = std::io::stdout();
     let mut n = 0;
+    let mut code = ExitCode::SUCCESS;
     loop {
         tokio::select! {
             msg = sub.recv() => {
@@ -154,10 +267,15 @@ async fn main() -> ExitCode {
                     break;
                 }
             }
-            _ = tokio::signal::ctrl_c() => break,
+            _ = tokio::signal::ctrl_c() => {
+                if args.count > 0 {
+                    code = ExitCode::from(EXIT_INTERRUPTED); // short of what was asked for
+                }
+                break;
+            }
         }
     }
     drop(sub);
     let _ = client.close().await;
-    ExitCode::SUCCESS
+    code
 }

@@ -139,11 +139,7 @@ fn one_line(e: &Error) -> String {
         .collect::<Vec<_>>()
         .join(" ");
     if let Some(i) = text.find("msg: \"") {
-        let head = text[..i]
-            .split("Json5Err(")
-            .next()
-            .unwrap_or("")
-            .to_string();
+        let head = text[..i].replace("Json5Err(", "").replace("Message { ", "");
         let rest = &text[i + 6..];
         let msg = rest.split("\", location").next().unwrap_or(rest);
         text = format!("{head}{msg}");

@@ -42,6 +42,22 @@ def one_line(text: str) -> str:
 _one_line = one_line
 
 
+_PORTED = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def _check_port(flag: str, endpoint: str) -> None:
+    """Zenoh takes ``tcp/host:notaport`` and only fails at open, which a client would wait
+    on forever: a port that cannot be is a usage error here."""
+    proto, sep, address = endpoint.partition("/")
+    if not sep or proto not in _PORTED:
+        return  # Zenoh checks the form itself
+    address = address.split("?", 1)[0].split("#", 1)[0]
+    port = address.rpartition(":")[2]
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise SessionConfigError(f"{flag} {endpoint}: the port must be a number 0-65535, "
+                                 f"as in {proto}/192.168.1.10:7447")
+
+
 @dataclass
 class SessionOptions:
     mode: str | None = None  # None: the config file's, else "peer"
@@ -55,6 +71,9 @@ class SessionOptions:
         """Build the Zenoh config, raising SessionConfigError with a one-line reason."""
         if self.mode is not None and self.mode not in MODES:
             raise SessionConfigError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        for flag, endpoints in (("--connect", self.connect), ("--listen", self.listen)):
+            for endpoint in endpoints:
+                _check_port(flag, endpoint)
         try:
             if self.config_file:
                 conf = zenoh.Config.from_file(self.config_file)

@@ -4,6 +4,8 @@ the alarm the simulator raises must light up; the stale state must appear when d
 
 from __future__ import annotations
 
+import http.client
+import json
 import shutil
 import subprocess
 import sys
@@ -13,12 +15,17 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, wait_for
+import zenoh
+from conftest import ROOT
+from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 
 from ifi_client.protocol.messages import LegacyFrame, StatusFrame
+from ifi_client.protocol.simulator import Simulator
+
+pytestmark = pytest.mark.e2e
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -96,3 +103,254 @@ def test_dashboard_shows_published_values_alarms_and_stale(tmp_path, browser) ->
         if web is not None:
             web.terminate()
             web.wait(timeout=10)
+
+
+# -- a page opened late must tell the truth --------------------------------------------------
+
+class Web:
+    """ifi-web as a subprocess in client mode, started once its dashboard line is printed."""
+
+    def __init__(self, zport: int, *extra: str) -> None:
+        self.http = free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ifi_client.tools.web", "--bind", f"127.0.0.1:{self.http}",
+             "--mode", "client", "--connect", ep(zport), "--no-multicast", *extra],
+            env=ENV, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stderr is not None
+        deadline = time.monotonic() + 30
+        self.lines = []
+        while time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            self.lines.append(line)
+            if not line or "dashboard on" in line:
+                break
+        assert "dashboard on" in self.lines[-1], self.lines
+        self.url = f"http://127.0.0.1:{self.http}/"
+
+    def snapshot(self) -> dict:
+        """The first event of a new event stream, parsed as strict JSON."""
+        return json.loads(read_events(self.http, 1)[0][1], parse_constant=_no_constant)
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
+def _no_constant(name: str) -> None:
+    raise AssertionError(f"{name} in JSON")
+
+
+def read_events(port: int, n: int, timeout: float = 20.0,
+                headers: dict[str, str] | None = None) -> list[tuple[str, str]]:
+    """The first ``n`` server-sent events of /events: (event name, data)."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout)
+    conn.request("GET", "/events", headers=headers or {})
+    resp = conn.getresponse()
+    assert resp.status == 200, resp.status
+    out: list[tuple[str, str]] = []
+    name = data = ""
+    deadline = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        line = resp.fp.readline().decode()
+        if not line:
+            break
+        line = line.rstrip("\n")
+        if line.startswith("event: "):
+            name = line[7:]
+        elif line.startswith("data: "):
+            data = line[6:]
+        elif line == "" and name:
+            out.append((name, data))
+            name = data = ""
+    conn.close()
+    return out
+
+
+def state_of(browser: webdriver.Chrome) -> str:
+    return browser.find_element(By.ID, "state").get_attribute("data-state") or ""
+
+
+def text_of(browser: webdriver.Chrome, elem_id: str) -> str:
+    return browser.find_element(By.ID, elem_id).text
+
+
+def test_a_page_opened_after_the_gateway_died_shows_stale_at_once(tmp_path, browser) -> None:
+    zport = free_port()
+    router = zenoh.open(router_config(zport))
+    gw = GatewayProc(["--simulate", "--no-multicast", "--name", "dead-gw", "--mode", "client",
+                      "--connect", ep(zport)], tmp_path / "gw.log")
+    web = Web(zport)
+    try:
+        wait_for(lambda: web.snapshot()["latest"].get("status"), 30, "frames at ifi-web")
+        gw.stop()
+        wait_for(lambda: not any(g["alive"] for g in web.snapshot()["gateways"]), 30,
+                 "ifi-web seeing the gateway's liveliness go")
+        snap = web.snapshot()
+        age_ms = snap["server_time_ms"] - snap["latest"]["status"]["server_time_ms"]
+        if age_ms < 2500:
+            wait_for(lambda: (lambda s: s["server_time_ms"]
+                              - s["latest"]["status"]["server_time_ms"] > 2500)(web.snapshot()),
+                     10, "the last frame to be older than the stale limit")
+        browser.get(web.url)
+        # Stale from the first look, with its age: never "waiting", never "live".
+        wait_for(lambda: state_of(browser) != "waiting" or None, 5, "the first render")
+        assert state_of(browser) == "stale"
+        assert "STALE" in text_of(browser, "state")
+        age = text_of(browser, "age")
+        assert age.endswith("s ago") and float(age.split()[0]) > 1.5, age
+        assert browser.find_element(By.TAG_NAME, "body").get_attribute("data-state") == "stale"
+        assert text_of(browser, "main-volts") != "-"  # the last values, shown as old
+        wait_for(lambda: text_of(browser, "gw-name") == "dead-gw", 5, "the link panel")
+        assert text_of(browser, "gw-link").startswith("gone")
+        health_age = text_of(browser, "gw-health-age")
+        assert float(health_age.split()[0]) > 1.5, health_age
+        assert browser.find_element(By.ID, "link").get_attribute("data-state") == "stale"
+        # The gateway comes back: its liveliness makes it connected again, data live.
+        gw = GatewayProc(["--simulate", "--no-multicast", "--name", "dead-gw", "--mode",
+                          "client", "--connect", ep(zport)], tmp_path / "gw2.log")
+        wait_for(lambda: text_of(browser, "gw-link") == "connected", 30, "connected again")
+        wait_for(lambda: state_of(browser) == "live", 30, "live again")
+    finally:
+        gw.stop()
+        web.stop()
+        router.close()
+
+
+def test_a_page_opened_after_the_source_stopped_shows_stale_with_gateway_up(
+        tmp_path, browser) -> None:
+    zport = free_port()
+    router = zenoh.open(router_config(zport))
+    capture = tmp_path / "short.bin"
+    capture.write_bytes(Simulator().stream(120))
+    web = Web(zport)
+    gw = GatewayProc(["--replay", str(capture), "--speed", "4", "--no-multicast", "--name",
+                      "replay-gw", "--mode", "client", "--connect", ep(zport)],
+                     tmp_path / "gw.log")
+    try:
+        def finished() -> bool:
+            snap = web.snapshot()
+            gws = [g for g in snap["gateways"] if g["name"] == "replay-gw" and g["health"]]
+            return bool(gws and gws[0]["alive"] and gws[0]["health"]["source_state"]
+                        == "finished" and snap["server_time_ms"]
+                        - snap["latest"]["status"]["server_time_ms"] > 2500)
+
+        wait_for(finished, 40, "the replay to finish and its last frame to age")
+        browser.get(web.url)
+        wait_for(lambda: state_of(browser) != "waiting" or None, 5, "the first render")
+        assert state_of(browser) == "stale"
+        assert float(text_of(browser, "age").split()[0]) > 1.5
+        wait_for(lambda: text_of(browser, "gw-name") == "replay-gw", 5, "the link panel")
+        assert text_of(browser, "gw-link") == "connected"
+        assert text_of(browser, "gw-source-state").startswith("finished")
+        assert float(text_of(browser, "gw-health-age").split()[0]) < 3.0  # health goes on
+    finally:
+        gw.stop()
+        web.stop()
+        router.close()
+
+
+# -- what a user sees -------------------------------------------------------------------------
+
+TRACE_COLOURS = ((61, 139, 253), (245, 197, 24))
+
+
+def test_oi_view_unplugged_ports_and_dots_inside_their_squares(tmp_path, browser) -> None:
+    zport = free_port()
+    gw = GatewayProc(["--simulate", "--source", "oi", "--no-multicast", "--name", "oi-gw",
+                      "--listen", ep(zport)], tmp_path / "gw.log")
+    web = None
+    try:
+        web = Web(zport)
+        browser.get(web.url)
+        wait_for(lambda: state_of(browser) == "live", 30, "the page going live")
+
+        def port_class(n: int) -> str:
+            return browser.find_element(By.ID, f"port-{n}").get_attribute("class") or ""
+
+        # The simulator's ports 3 and 4 have nothing plugged in: 255 on every axis.
+        wait_for(lambda: "unplugged" in port_class(3), 10, "port 3 shown unplugged")
+        assert "unplugged" in port_class(4)
+        assert "unplugged" not in port_class(1) and "unplugged" not in port_class(2)
+        for n in (3, 4):
+            port = browser.find_element(By.ID, f"port-{n}")
+            assert "unplugged" in port.text
+            assert not port.find_element(By.CSS_SELECTOR, ".dot").is_displayed()
+        gw.stop()  # no more frames: what is drawn next is only what the test gives
+        wait_for(lambda: state_of(browser) == "stale", 10, "stale")
+        for x, y in ((0, 0), (254, 254), (0, 254), (254, 0), (127, 127)):
+            frame = json.loads(browser.execute_script("return JSON.stringify(latest.oi)"))
+            frame["ports"][0].update(x=x, y=y, wheel=127, aux=127)
+            browser.execute_script("accept(arguments[0]); render();", frame)
+            pad = browser.find_element(By.CSS_SELECTOR, "#port-1 .pad").rect
+            dot = browser.find_element(By.CSS_SELECTOR, "#port-1 .dot").rect
+            assert pad["x"] <= dot["x"] and dot["x"] + dot["width"] <= pad["x"] + pad["width"]
+            assert pad["y"] <= dot["y"] and dot["y"] + dot["height"] <= pad["y"] + pad["height"]
+            if (x, y) == (0, 254):  # x 0 is left, y 254 is up
+                assert dot["x"] - pad["x"] < 2 and dot["y"] - pad["y"] < 2
+    finally:
+        gw.stop()
+        if web is not None:
+            web.stop()
+
+
+def test_battery_plot_has_a_legend_a_time_axis_and_stays_off_its_labels(
+        tmp_path, browser) -> None:
+    zport = free_port()
+    gw = GatewayProc(["--simulate", "--no-multicast", "--name", "plot-gw", "--listen",
+                      ep(zport)], tmp_path / "gw.log")
+    web = None
+    try:
+        web = Web(zport)
+        browser.get(web.url)
+        wait_for(lambda: state_of(browser) == "live", 30, "the page going live")
+        legend = text_of(browser, "plot-legend")
+        assert "main" in legend and "backup" in legend
+        gw.stop()
+        wait_for(lambda: state_of(browser) == "stale", 10, "stale")
+        # Readings across the whole window and beyond the scale, as a long run would have.
+        margins = browser.execute_script("""
+            battery.length = 0;
+            const now = serverNow();
+            for (let i = 0; i <= 400; i++)
+              battery.push([now - 310000 + i * 775, i % 2 ? 3 : 17, i % 3 ? 5 : 16]);
+            drawPlot();
+            const c = document.getElementById("battery-plot"), g = c.getContext("2d");
+            const strip = (x, y, w, h) => Array.from(g.getImageData(x, y, w, h).data);
+            return {left: strip(0, 0, PLOT.left, c.height),
+                    bottom: strip(0, c.height - PLOT.bottom, c.width, PLOT.bottom),
+                    top: strip(0, 0, c.width, PLOT.top),
+                    inside: strip(PLOT.left + 2, PLOT.top + 2, 100, 100)};
+        """)
+
+        def trace_pixels(data: list[int]) -> int:
+            n = 0
+            for i in range(0, len(data), 4):
+                r, g, b, a = data[i:i + 4]
+                if a > 60 and any(abs(r - R) + abs(g - G) + abs(b - B) < 90
+                                  for R, G, B in TRACE_COLOURS):
+                    n += 1
+            return n
+
+        assert trace_pixels(margins["inside"]) > 0  # the trace is drawn
+        for where in ("left", "bottom", "top"):
+            assert trace_pixels(margins[where]) == 0, where
+        bottom = margins["bottom"]
+        assert sum(1 for i in range(3, len(bottom), 4) if bottom[i] > 100) > 50  # time labels
+    finally:
+        gw.stop()
+        if web is not None:
+            web.stop()
+
+
+def test_screenshot_waits_for_the_alarm_it_promises(tmp_path) -> None:
+    out = tmp_path / "shot.png"
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "screenshot.py"), str(out)],
+                       capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 0, p.stderr
+    assert "showing the low-battery alarm" in p.stdout
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "screenshot.py"),
+                        str(tmp_path / "early.png"), "--timeout", "0.5"],
+                       capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 1
+    assert "the low-battery alarm did not appear" in p.stderr

@@ -27,6 +27,7 @@ import json
 import math
 import os
 import signal
+import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -54,6 +55,7 @@ GONE_KEEP_S = 600.0  # a gateway whose token went away is forgotten after this l
 NO_TOKEN_KEEP_S = 30.0  # health from a name that never had a liveliness token
 GATEWAYS_EVERY_S = 0.25  # a page gets the gateway table at most this often
 MAX_CONNECTIONS = 256
+SEND_BUFFER = 128 * 1024  # per connection in the kernel (no autotuning to megabytes)
 HEADER_TIMEOUT_S = 10.0
 WRITE_TIMEOUT_S = 10.0  # an event stream whose write waits longer than this is closed
 KEEPALIVE_S = 10.0
@@ -366,6 +368,12 @@ class GuardedConnection(asyncio.Protocol):
             conns.timed_out += 1
             victim.close()
         conns.open[self] = None
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+            except OSError:
+                pass
         self._arm()
         self.inner.connection_made(transport)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.client
 import json
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -14,9 +15,10 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
+import msgpack
 import pytest
 import zenoh
-from conftest import ROOT
+from conftest import ROOT, load_vectors
 from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
@@ -354,3 +356,193 @@ def test_screenshot_waits_for_the_alarm_it_promises(tmp_path) -> None:
                        capture_output=True, text=True, timeout=120, env=ENV)
     assert p.returncode == 1
     assert "the low-battery alarm did not appear" in p.stderr
+
+
+# -- hostile messages and hostile connections --------------------------------------------------
+
+def attacker_session(port: int) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def health_map(name: str, **changes: object) -> dict:
+    case = load_vectors("health")[0]
+    d = msgpack.unpackb(bytes.fromhex(case["msgpack"]), raw=False)
+    d.update(name=name, time_ns=time.time_ns(), **changes)
+    return d
+
+
+@pytest.fixture
+def served(tmp_path):
+    """A gateway on its simulator behind a router, and ifi-web on it."""
+    zport = free_port()
+    router = zenoh.open(router_config(zport))
+    gw = GatewayProc(["--simulate", "--no-multicast", "--name", "real-gw", "--mode", "client",
+                      "--connect", ep(zport)], tmp_path / "gw.log")
+    web = Web(zport)
+    try:
+        wait_for(lambda: web.snapshot()["latest"].get("status"), 30, "frames at ifi-web")
+        yield zport, web
+    finally:
+        gw.stop()
+        web.stop()
+        router.close()
+
+
+def test_bad_health_messages_are_contained_and_json_never_carries_nan(served) -> None:
+    zport, web = served
+    with attacker_session(zport) as evil:
+        bad = [health_map("bytes-gw", extra={"zenoh_state": b"\x00\xff", "x": b"\x01"}),
+               health_map("nan-gw", uptime_s=float("nan"),
+                          rates_hz={"oi": float("inf"), "legacy": float("nan")}),
+               health_map("big-gw", source="x" * 200_000)]
+        for _ in range(5):
+            for d in bad:
+                evil.put(f"ifi/gateway/{d['name']}/health", msgpack.packb(d))
+        # Every page still gets strict JSON, the real gateway and live frames.
+        for _ in range(3):
+            snap = web.snapshot()  # parse_constant refuses NaN and Infinity
+            names = {g["name"] for g in snap["gateways"]}
+            assert "real-gw" in names
+            assert not names & {"bytes-gw", "nan-gw", "big-gw"}
+        events = read_events(web.http, 40)
+        assert sum(1 for name, _ in events if name == "message") >= 10
+        for _, data in events:
+            json.loads(data, parse_constant=_no_constant)
+
+
+def test_gateway_table_is_capped_and_the_live_gateway_kept(served) -> None:
+    zport, web = served
+    with attacker_session(zport) as evil:
+        d = health_map("x")
+        for i in range(50_000):  # invented gateway names, one health each
+            d["name"] = f"fake{i}"
+            evil.put(f"ifi/gateway/fake{i}/health", msgpack.packb(d))
+        d["name"] = "fakelast"
+
+        def arrived() -> bool:  # a put may be dropped under load: repeat the last one
+            evil.put("ifi/gateway/fakelast/health", msgpack.packb(d))
+            return any(g["name"] == "fakelast" for g in web.snapshot()["gateways"])
+
+        wait_for(arrived, 60, "the flood to reach ifi-web")
+    events = read_events(web.http, 1)
+    snap = json.loads(events[0][1])
+    assert len(snap["gateways"]) <= 16
+    assert len(events[0][1]) < 200_000  # a new page is not sent megabytes
+    assert "real-gw" in {g["name"] for g in snap["gateways"]}  # alive: never evicted
+
+
+def _half_open(port: int, n: int) -> list[socket.socket]:
+    socks = []
+    for _ in range(n):  # bounded: n connections, each with half a request header
+        s = socket.create_connection(("127.0.0.1", port), timeout=10)
+        s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")
+        socks.append(s)
+    return socks
+
+
+def test_half_open_connections_do_not_deny_service(served) -> None:
+    _, web = served
+    socks = _half_open(web.http, 1100)
+    try:
+        # A real browser still gets the page while all of them are open on our side.
+        body = urllib.request.urlopen(web.url, timeout=15).read()
+        assert b"/static/app.js" in body
+        assert read_events(web.http, 1)[0][0] == "snapshot"
+        # The oldest were closed to make room, the rest time out on their header.
+        closed = 0
+        for s in socks[:20] + socks[-20:]:
+            s.settimeout(30)
+            try:
+                closed += s.recv(1024) == b""
+            except (ConnectionResetError, TimeoutError):
+                closed += 1
+        assert closed == 40
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_an_event_stream_that_does_not_drain_is_closed(served) -> None:
+    zport, web = served
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(("127.0.0.1", web.http))
+    s.sendall(b"GET /events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+    try:
+        with attacker_session(zport) as evil:  # health at a high rate fills the stream faster
+            d = health_map("filler", source="y" * 8000)
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                if s.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) or _peer_closed(s):
+                    break
+                evil.put("ifi/gateway/filler/health", msgpack.packb(d))
+                time.sleep(0.01)
+            else:
+                raise AssertionError("a stream nobody reads was never closed")
+    finally:
+        s.close()
+
+
+def _peer_closed(s: socket.socket) -> bool:
+    """Whether the server reset or closed the connection, without reading its data."""
+    import select
+
+    _, _, broken = select.select([], [], [s], 0)
+    if broken:
+        return True
+    try:
+        s.send(b"")  # a reset connection raises here
+    except OSError:
+        return True
+    return False
+
+
+def get(port: int, path: str = "/", headers: dict[str, str] | None = None
+        ) -> tuple[int, str, dict[str, str]]:
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    conn.request("GET", path, headers=headers or {})
+    resp = conn.getresponse()
+    body = resp.read().decode(errors="replace") if path != "/events" else ""
+    out = resp.status, body, dict(resp.getheaders())
+    conn.close()
+    return out
+
+
+def test_host_and_origin_are_checked(served) -> None:
+    _, web = served
+    here = f"127.0.0.1:{web.http}"
+    assert get(web.http, headers={"Host": here})[0] == 200
+    assert get(web.http, headers={"Host": f"localhost:{web.http}"})[0] == 200
+    status, body, _ = get(web.http, headers={"Host": "evil.example"})  # DNS rebinding
+    assert status == 403 and "--allow-host evil.example" in body
+    status, _, _ = get(web.http, "/events", headers={"Host": here,
+                                                     "Origin": "http://evil.example"})
+    assert status == 403
+    assert get(web.http, "/events", headers={"Host": here, "Origin": f"http://{here}"})[0] == 200
+
+
+def test_allow_host_and_access_token(tmp_path) -> None:
+    zport = free_port()
+    router = zenoh.open(router_config(zport))
+    web = Web(zport, "--allow-host", "pit-laptop.local", "--token", "s3cret-pit-token")
+    try:
+        assert "?token=s3cret-pit-token" in web.lines[-1]
+        host = {"Host": f"pit-laptop.local:{web.http}"}
+        status, body, _ = get(web.http, headers=host)
+        assert status == 401 and "token" in body
+        assert get(web.http, "/?token=wrong-token", headers=host)[0] == 401
+        status, _, headers = get(web.http, "/?token=s3cret-pit-token", headers=host)
+        assert status == 200
+        cookie = headers["Set-Cookie"].split(";")[0]
+        assert "HttpOnly" in headers["Set-Cookie"]
+        assert get(web.http, "/static/app.js", headers={**host, "Cookie": cookie})[0] == 200
+        assert get(web.http, "/events", headers={**host, "Cookie": cookie})[0] == 200
+        assert get(web.http, "/static/app.js", headers=host)[0] == 401
+        assert get(web.http, headers={"Host": "other.local"})[0] == 403
+    finally:
+        web.stop()
+        router.close()

@@ -28,6 +28,7 @@ import math
 import os
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -262,7 +263,7 @@ async def events(request: web.Request) -> web.StreamResponse:
                 await write(b"".join(out))
     except (asyncio.TimeoutError, ConnectionError, asyncio.CancelledError, RuntimeError):
         if request.transport is not None:
-            request.transport.abort()
+            reset(request.transport)
     finally:
         hub.pages.discard(page)
     return resp
@@ -329,6 +330,18 @@ def make_app(hub: Hub, access: Access | None = None) -> web.Application:
     return app
 
 
+def reset(transport: asyncio.BaseTransport) -> None:
+    """Close a connection at once with a reset: unsent data is dropped by the kernel too,
+    instead of lingering for minutes behind a peer that does not read."""
+    sock = transport.get_extra_info("socket")
+    if sock is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        except OSError:
+            pass
+    transport.abort()
+
+
 class Connections:
     """The HTTP connections open now, capped; each must finish its request header in time."""
 
@@ -390,7 +403,7 @@ class GuardedConnection(asyncio.Protocol):
 
     def close(self) -> None:
         if self.transport is not None:
-            self.transport.abort()
+            reset(self.transport)
 
     def data_received(self, data: bytes) -> None:
         seen = self._tail + data

@@ -5,12 +5,14 @@ from __future__ import annotations
 import csv
 import json
 import os
+import random
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from ifi_client.protocol.recording import RecordingWriter
 from ifi_client.protocol.simulator import Simulator
 
 ENV = dict(os.environ)
@@ -105,3 +107,92 @@ def test_bad_input_is_one_line_and_exit_2(args: tuple[str, ...], words: tuple[st
 
 def test_decode_folder_without_recordings(tmp_path: Path) -> None:
     assert_one_line_error(run("decode", str(tmp_path)), "no .ifirec")
+
+
+def _recording(tmp_path: Path, packets: int = 400) -> tuple[Path, list[bytes]]:
+    """A recording of one packet per read, 26 ms apart, as `serve --record` writes it."""
+    sim = Simulator()
+    sent = [sim.packet(i) for i in range(packets)]
+    w = RecordingWriter(tmp_path / "rec", name_prefix="t")
+    t0 = 1_765_000_000 * 10**9
+    for i, p in enumerate(sent):
+        w.write(t0 + i * 26_000_000, p)
+    w.close()
+    assert w.path is not None
+    return w.path, sent
+
+
+RECORD_SIZE = 10 + 26  # u64 time, u16 length, one packet
+
+
+@pytest.mark.parametrize(("what", "damage"), [
+    ("length", lambda b, o: b.__setitem__(slice(o + 8, o + 10), b"\x60\xea")),
+    ("time", lambda b, o: b.__setitem__(slice(o, o + 8), b"\x13\x57\x9b\xdf\x02\x46\x8a\xce")),
+    ("burst", lambda b, o: b.__setitem__(slice(o + 3, o + 43), bytes(range(7, 47)))),
+])
+def test_a_damaged_record_is_reported_skipped_and_the_rest_decoded(tmp_path: Path, what,
+                                                                   damage) -> None:
+    rec, sent = _recording(tmp_path)
+    data = bytearray(rec.read_bytes())
+    offset = 8 + 50 * RECORD_SIZE  # the 51st record
+    damage(data, offset)
+    rec.write_bytes(bytes(data))
+    for cmd in (["gateway", "decode"], ["ifi_client.tools.decode"]):
+        p = subprocess.run([sys.executable, "-m", *cmd, str(rec)], capture_output=True,
+                           timeout=60, env=ENV)
+        err = p.stderr.decode()
+        assert p.returncode == 1, err
+        assert f"{rec}: damaged record at byte " in err, err
+        reported = int(err.split("damaged record at byte ")[1].split(";")[0])
+        assert offset - RECORD_SIZE <= reported <= offset
+        raws = [bytes.fromhex(json.loads(x)["raw"]) for x in p.stdout.splitlines()]
+        assert len(raws) >= 400 - 3  # the ~350 after the damage are not lost
+        assert raws[:49] == sent[:49] and raws[-340:] == sent[-340:]
+        assert "Traceback" not in err
+
+
+def test_an_intact_recording_and_a_torn_tail_exit_0(tmp_path: Path) -> None:
+    rec, _ = _recording(tmp_path)
+    p = run("decode", str(rec))
+    assert p.returncode == 0 and len(p.stdout.splitlines()) == 400
+    rec.write_bytes(rec.read_bytes()[:-10])  # a crash in the middle of the last write
+    p = run("decode", str(rec))
+    assert p.returncode == 0, p.stderr
+    assert len(p.stdout.splitlines()) == 399
+    assert "stopped mid-write" in p.stderr.decode()
+
+
+@pytest.mark.parametrize("fmt", ["jsonl", "csv"])
+def test_random_bytes_say_no_packet_was_found_and_what_it_may_mean(tmp_path: Path,
+                                                                   fmt: str) -> None:
+    noise = tmp_path / "noise.bin"
+    noise.write_bytes(random.Random(4).randbytes(20_000))
+    p = run("decode", str(noise), "--format", fmt, "-o", str(tmp_path / "out"))
+    err = p.stderr.decode()
+    assert p.returncode == 1, err
+    assert f"no packet found in {noise}" in err
+    assert "baud" in err and f"ifi-gateway inspect {noise}" in err
+    assert "wrote no files" not in err
+
+
+@pytest.mark.e2e
+def test_serve_record_prints_where_it_records(tmp_path: Path) -> None:
+    cap = tmp_path / "cap.bin"
+    cap.write_bytes(Simulator().stream(40))
+    folder = tmp_path / "recs"
+    p = run("serve", "--replay", str(cap), "--speed", "max", "--exit-at-end", "--record",
+            str(folder), "--no-multicast", "--name", "rec-gw", "--listen",
+            f"tcp/127.0.0.1:{_free_port()}", timeout=60)
+    err = p.stderr.decode()
+    assert p.returncode == 0, err
+    line = next(x for x in err.splitlines() if "recording to" in x)
+    assert f"{folder}/rec-gw-" in line and ".ifirec" in line
+    assert list(folder.glob("rec-gw-*.ifirec"))
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

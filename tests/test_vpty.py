@@ -10,15 +10,18 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import serial
 import zenoh
 from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
 
-from ifi_client.protocol.messages import Frame
+from ifi_client.protocol.messages import Frame, RawPacket
+from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
 
 
+@pytest.mark.e2e
 def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> None:
     port = free_port()
     router = zenoh.open(router_config(port))
@@ -140,3 +143,109 @@ def test_a_program_that_pauses_mid_packet_never_reads_a_torn_one() -> None:
     finally:
         os.close(fd)
         port.close()
+
+
+def test_exit_line_counts_delivered_and_stale_apart() -> None:
+    from ifi_client.tools.pty import VirtualPort
+
+    port = VirtualPort()
+    fd = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    try:
+        sim = Simulator()
+        for i in range(10):
+            port.send(sim.packet(i))
+        wait_for(lambda: port.written >= 10, what="the first packets")
+        read = read_available(fd)
+        assert len(read) == 260
+        for i in range(10, 200):  # nobody reads for ~3 s of packets: most go stale
+            port.send(sim.packet(i))
+        wait_for(lambda: port.written >= 200, timeout=20, what="the writer")
+    finally:
+        os.close(fd)
+        port.close()
+    assert port.stale > 0
+    assert port.delivered == 10  # what the program read, not what was written
+    assert port.written == 10 + port.stale + port.unread_at_close
+    line = port.summary()
+    assert line.startswith(f"delivered 10 packets to the program, dropped {port.stale} as stale")
+    assert f"{port.unread_at_close} unread at exit" in line
+
+
+def _attacker(port: int) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("timestamping/enabled", "true")
+    return zenoh.open(conf)
+
+
+def _raw(team: int, frame: str, raw: bytes, seq: int = 0) -> bytes:
+    return RawPacket(seq, 0, frame, team, raw).to_msgpack()
+
+
+@pytest.mark.e2e
+def test_only_real_packets_from_the_followed_gateway_reach_the_program(tmp_path: Path) -> None:
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    vpty = subprocess.Popen([sys.executable, "-m", "ifi_client.tools.pty", "--mode", "client",
+                             "--connect", ep(port), "--no-multicast"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    gw = None
+    sim = Simulator()
+    real = [sim.packet(i) for i in range(300)]
+    try:
+        assert vpty.stdout is not None
+        path = vpty.stdout.readline().strip()
+        ser = serial.Serial(path, 19200, timeout=0.2)
+        with _attacker(port) as evil:
+            legacy = real[2]  # a Legacy packet of team 1234
+            assert decode_packet(legacy).FRAME == "legacy"
+            other_team = bytearray(legacy)
+            other_team[9] ^= 0x01  # team 1235 in the bytes
+            fakes = {
+                "ifi/1234/raw": [
+                    b"\x93garbage",  # not msgpack of a raw message
+                    _raw(1234, "legacy", bytes(26)),  # no FF FF marker
+                    _raw(1234, "legacy", legacy[:20]),  # short
+                    _raw(1234, "legacy", os.urandom(24).rjust(26, b"\xff")),  # random data
+                    _raw(1234, "legacy", bytes(other_team)),  # bytes say another team
+                    _raw(1234, "status", legacy),  # decodes as legacy, says status
+                    _raw(77, "legacy", legacy),  # message team differs from the key
+                ],
+                "ifi/1235/raw": [_raw(1234, "legacy", legacy)],  # key team differs
+            }
+            capture = tmp_path / "cap.bin"
+            capture.write_bytes(b"".join(real))
+            gw = GatewayProc(["--replay", str(capture), "--speed", "1", "--no-multicast",
+                              "--name", "real", "--mode", "client", "--connect", ep(port)],
+                             tmp_path / "gw.log")
+            got = bytearray()
+            deadline = time.monotonic() + 60
+            while len(got) < 26 * 20 and time.monotonic() < deadline:
+                got += ser.read(4096)  # the real stream is flowing
+            # While it flows: invalid packets, and valid-looking ones from another session.
+            for _ in range(3):
+                for key, payloads in fakes.items():
+                    for payload in payloads:
+                        evil.put(key, payload)
+            for i in range(40):
+                forged = bytearray(sim.packet(1000 + i))
+                forged[16] = 0x11  # a PWM / battery byte no real packet of this run has
+                f = decode_packet(bytes(forged))
+                kind = f.FRAME if f is not None else "undefined"
+                evil.put("ifi/1234/raw", _raw(1234, kind, bytes(forged), 1000 + i))
+            deadline = time.monotonic() + 60
+            while len(got) < 26 * 300 and time.monotonic() < deadline:
+                got += ser.read(4096)
+        ser.close()
+    finally:
+        if gw is not None:
+            gw.stop()
+        vpty.send_signal(signal.SIGTERM)
+        _, err = vpty.communicate(timeout=10)
+        router.close()
+    assert bytes(got) == b"".join(real)  # exactly the gateway's packets, nothing else
+    assert "refused 24 invalid raw messages" in err, err
+    assert "ignored 40 from a publisher not followed" in err, err
+    assert "delivered 300 packets to the program" in err, err

@@ -118,13 +118,22 @@ def test_bad_input_is_one_line_naming_it_and_exit_2(prog: str, args: list[str],
 
 
 @pytest.fixture(scope="module")
-def examples() -> Path:
+def examples(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """This checkout's Rust examples. A target folder shared by several checkouts holds one
+    ``examples/watch`` for whoever built last, so the build's own hashed file (the one the
+    uplifted name is a hard link to right after the build) is copied aside at once."""
     cargo = shutil.which("cargo")
     assert cargo, "cargo is needed for the Rust examples (install Rust with rustup)"
     p = subprocess.run([cargo, "build", "--quiet", "--examples"], cwd=CRATE,
                        capture_output=True, text=True, timeout=1800)
     assert p.returncode == 0, p.stderr[-3000:]
-    return TARGET / "debug" / "examples"
+    built = TARGET / "debug" / "examples"
+    mine = tmp_path_factory.mktemp("examples")
+    for name in ("watch", "decode", "encode", "bench"):
+        inode = (built / name).stat().st_ino
+        hashed = [f for f in built.glob(f"{name}-*") if f.stat().st_ino == inode]
+        shutil.copy2(hashed[0] if hashed else built / name, mine / name)
+    return mine
 
 
 RUST_BAD = [

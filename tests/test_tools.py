@@ -202,25 +202,45 @@ def test_ifi_watch_waits_for_its_router_and_rejoins_it(tmp_path: Path) -> None:
     assert rc == 0, watch.err  # Ctrl-C without --count is the normal way to stop
 
 
-def test_ifi_web_waits_for_its_router(tmp_path: Path) -> None:
+def test_ifi_web_serves_its_page_while_waiting_for_its_router(tmp_path: Path) -> None:
+    import json
     import urllib.request
 
     port, http = free_port(), free_port()
     web = Proc(TOOLS["ifi-web"] + ["--bind", f"127.0.0.1:{http}", "--mode", "client",
                                    "--connect", ep(port), "--no-multicast"])
-    router = None
+    router = gw = None
+
+    def snapshot() -> dict:
+        with urllib.request.urlopen(f"http://127.0.0.1:{http}/events", timeout=10) as r:
+            for line in r:
+                if line.startswith(b"data: "):
+                    return json.loads(line[6:])
+        raise AssertionError("no snapshot")
+
     try:
         web.wait_err(f"waiting for a router at {ep(port)}")
         assert web.p.poll() is None
-        router = zenoh.open(router_config(port))
-        web.wait_err("dashboard on")
         html = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
-        assert b"/static/app.js" in html
+        assert b"/static/app.js" in html  # the page is there already
+        assert snapshot()["status"] == f"waiting for a router at {ep(port)}"
+        router = zenoh.open(router_config(port))
+        web.wait_err("connected to")
+        gw = _gateway(port, tmp_path, "web-wait-gw")
+        wait_for(lambda: (lambda s: s["status"] == "" and "status" in s["latest"])(snapshot()),
+                 30, "frames at ifi-web")
     finally:
+        if gw is not None:
+            gw.stop()
         rc = web.stop()
         if router is not None:
             router.close()
     assert rc == 0, web.err
+    stopped = Proc(TOOLS["ifi-web"] + ["--bind", f"127.0.0.1:{free_port()}", "--mode", "client",
+                                       "--connect", ep(free_port()), "--no-multicast"])
+    stopped.wait_err("waiting for a router")
+    assert stopped.stop() == 130
+    assert "Traceback" not in "".join(stopped.err)
 
 
 def test_ifi_pty_waits_for_its_router(tmp_path: Path) -> None:

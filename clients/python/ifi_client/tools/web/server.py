@@ -30,6 +30,7 @@ import signal
 import socket
 import struct
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -40,8 +41,13 @@ from urllib.parse import urlsplit
 import zenoh
 from aiohttp import web
 
-from ifi_client.client import Client, TeamFollower, client_for_tool
-from ifi_client.client.session import add_tool_arguments
+from ifi_client.client import Client, TeamFollower
+from ifi_client.client.session import (
+    SessionConfigError,
+    SessionOptions,
+    add_tool_arguments,
+    one_line,
+)
 from ifi_client.protocol import keys
 from ifi_client.protocol.keys import GatewayKey
 from ifi_client.protocol.messages import Frame, Health, StatusFrame, json_dict
@@ -96,6 +102,11 @@ class Hub:
         self.follower = TeamFollower()
         self.dropped = 0  # messages refused here: not JSON-able, too big, or no room
         self.last_drop = ""
+        self.status = ""  # what the server itself waits for ("waiting for a router at ...")
+
+    def set_status(self, text: str) -> None:
+        self.status = text
+        self._offer("status", json.dumps({"status": text}))
 
     def close(self) -> None:
         """Let every open event stream end, so shutdown does not wait on browsers."""
@@ -164,11 +175,14 @@ class Hub:
         if gw is not None:
             return gw
         if len(self.gateways) >= MAX_GATEWAYS:
-            gone = [g for g in self.gateways.values() if not g.alive]
-            if not gone:
+            # Room is made by the longest gone, else by a token that never sent health (what
+            # a flood of invented tokens looks like); a live gateway with health stays.
+            spare = ([g for g in self.gateways.values() if not g.alive]
+                     or [g for g in self.gateways.values() if g.health is None])
+            if not spare:
                 self.drop(f"more than {MAX_GATEWAYS} gateways alive; ignoring {name[:40]!r}")
                 return None
-            del self.gateways[min(gone, key=lambda g: g.changed_at).name]
+            del self.gateways[min(spare, key=lambda g: g.changed_at).name]
         gw = self.gateways[name] = GatewayState(name)
         return gw
 
@@ -201,7 +215,7 @@ class Hub:
         battery = json.dumps([[t, m, b] for t, m, b in self.battery], allow_nan=False)
         return (f'{{"latest":{{{latest}}},"gateways":{self.gateways_json()},'
                 f'"battery":{battery},"server_time_ms":{time.time() * 1000},'
-                f'"stale_ms":{STALE_MS}}}')
+                f'"stale_ms":{STALE_MS},"status":{json.dumps(self.status)}}}')
 
 
 class Page:
@@ -470,9 +484,85 @@ def access_for(bind_host: str, allow: Sequence[str], token: str | None) -> Acces
     return Access(frozenset(hosts), token or None)
 
 
-async def serve(args: argparse.Namespace, client: Client) -> None:
+def _open_client(args: argparse.Namespace, hub: Hub, loop: asyncio.AbstractEventLoop,
+                 stop: threading.Event) -> Client:
+    """The Zenoh session, on a worker thread: in client mode it waits for its router while
+    the page is already served (and says what it waits for, there and on stderr)."""
+    options = SessionOptions(mode=args.mode, connect=args.connect,
+                             config_file=args.zenoh_config)
+
+    def on_wait(reason: str) -> None:
+        what = f"waiting for {options.describe_router()}"
+        why = "" if reason.startswith("Unable to connect") else f" ({reason})"
+        print(f"ifi-web: {what}{why}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        loop.call_soon_threadsafe(hub.set_status, what)
+
+    client = Client(mode=args.mode, connect=args.connect, listen=args.listen,
+                    multicast=args.multicast, config_file=args.zenoh_config,
+                    prefix=args.prefix, on_wait=on_wait, stop=stop)
+    if hub.status:
+        print(f"ifi-web: connected to {options.describe_router()}", file=sys.stderr,
+              flush=True)
+        loop.call_soon_threadsafe(hub.set_status, "")
+    return client
+
+
+async def serve(args: argparse.Namespace) -> int:
     loop = asyncio.get_running_loop()
     hub = Hub()
+    host, port = args.bind
+    access = access_for(host, args.allow_host, args.token)
+    runner = web.AppRunner(make_app(hub, access), handle_signals=False, keepalive_timeout=30)
+    await runner.setup()
+    conns = Connections()
+    try:
+        server = await loop.create_server(
+            lambda: GuardedConnection(runner.server(), conns), host, port)  # type: ignore[misc]
+    except OSError as e:
+        await runner.cleanup()
+        raise UsageError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+    shown = f"[{host}]" if ":" in host else host
+    url = f"http://{shown}:{port}/" + (f"?token={access.token}" if access.token else "")
+    print(f"ifi-web: dashboard on {url}", file=sys.stderr, flush=True)
+    if not _is_loopback(host) and not access.token:
+        print("ifi-web: anyone who can reach this address can open the dashboard; give "
+              "--token to require one", file=sys.stderr, flush=True)
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    stop_waiting = threading.Event()
+    opening = loop.run_in_executor(None, _open_client, args, hub, loop, stop_waiting)
+    stopping = asyncio.ensure_future(stop.wait())
+    await asyncio.wait({opening, stopping}, return_when=asyncio.FIRST_COMPLETED)
+    client: Client | None = None
+    code = 0
+    try:
+        if not opening.done():  # Ctrl-C while waiting for the router
+            stop_waiting.set()
+        try:
+            client = await opening
+        except SessionConfigError as e:
+            if stop.is_set():
+                print(f"ifi-web: {e}", file=sys.stderr)
+                return 130
+            raise UsageError(str(e)) from None
+        except zenoh.ZError as e:
+            raise UsageError("cannot open the Zenoh session: " + one_line(str(e))) from None
+        if not stop.is_set():
+            await _run(args, hub, client, stop)
+    finally:
+        stopping.cancel()
+        hub.close()
+        server.close()
+        await runner.cleanup()
+        if client is not None:
+            client.close()
+    return code
+
+
+async def _run(args: argparse.Namespace, hub: Hub, client: Client,
+               stop: asyncio.Event) -> None:
+    loop = asyncio.get_running_loop()
 
     def from_zenoh(handler: Callable[[Any], None]) -> Callable[[Any], None]:
         def contained(msg: Any) -> None:
@@ -495,26 +585,6 @@ async def serve(args: argparse.Namespace, client: Client) -> None:
 
     tokens = client.session.liveliness().declare_subscriber(
         keys.token_key(prefix), on_token, history=True)
-    host, port = args.bind
-    access = access_for(host, args.allow_host, args.token)
-    runner = web.AppRunner(make_app(hub, access), handle_signals=False, keepalive_timeout=30)
-    await runner.setup()
-    conns = Connections()
-    try:
-        server = await loop.create_server(
-            lambda: GuardedConnection(runner.server(), conns), host, port)  # type: ignore[misc]
-    except OSError as e:
-        await runner.cleanup()
-        raise SystemExit(f"ifi-web: error: cannot listen on {host}:{port}: {e.strerror}") from None
-    shown = f"[{host}]" if ":" in host else host
-    url = f"http://{shown}:{port}/" + (f"?token={access.token}" if access.token else "")
-    print(f"ifi-web: dashboard on {url}", file=sys.stderr, flush=True)
-    if not _is_loopback(host) and not access.token:
-        print("ifi-web: anyone who can reach this address can open the dashboard; give "
-              "--token to require one", file=sys.stderr, flush=True)
-    stop = asyncio.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
 
     async def expire() -> None:
         while True:
@@ -522,15 +592,14 @@ async def serve(args: argparse.Namespace, client: Client) -> None:
             hub.expire()
 
     expiry = asyncio.create_task(expire())
-    await stop.wait()
-    expiry.cancel()
-    hub.close()
-    server.close()
     try:
-        tokens.undeclare()
-    except zenoh.ZError:
-        pass
-    await runner.cleanup()
+        await stop.wait()
+    finally:
+        expiry.cancel()
+        try:
+            tokens.undeclare()
+        except zenoh.ZError:
+            pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -555,15 +624,13 @@ def _main(argv: Sequence[str] | None) -> int:
                                    or any(c in args.token for c in " ;&#?")):
         raise UsageError("--token must be at least 8 printable characters without spaces, "
                          "';', '&', '#' or '?'")
-    client = client_for_tool("ifi-web", args)
-    try:
-        asyncio.run(serve(args, client))
-    except SystemExit as e:
-        print(e, file=sys.stderr)
-        return 2
-    finally:
-        client.close()
-    return 0
+    try:  # bad session options are usage errors before anything is served
+        SessionOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+                       multicast=args.multicast, config_file=args.zenoh_config).to_config()
+        keys.check_prefix(args.prefix)
+    except (SessionConfigError, keys.KeyExprError) as e:
+        raise UsageError(str(e)) from None
+    return asyncio.run(serve(args))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ const battery = [];         // [server time ms, main V, backup V]
 let lastFrameMs = null;     // server time the newest frame arrived, ms
 let clockOffset = 0;        // server time - local time, ms
 let dirty = false;
+let serverStatus = "";      // what ifi-web itself waits for, e.g. its router
 
 const serverNow = () => Date.now() + clockOffset;
 
@@ -210,6 +211,7 @@ function render() {
 function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(render); } }
 
 function accept(msg) {
+  if (msg && typeof msg.status === "string") { serverStatus = msg.status; checkStale(); return; }
   if (!msg || typeof msg.frame !== "string") return;
   if (latest.status && latest.status.team !== msg.team) battery.length = 0;  // a new robot
   latest[msg.frame] = msg;
@@ -224,7 +226,7 @@ function accept(msg) {
 function checkStale() {
   const state = $("state");
   let s, label;
-  if (lastFrameMs === null) { s = "waiting"; label = "waiting for data"; }
+  if (lastFrameMs === null) { s = "waiting"; label = serverStatus || "waiting for data"; }
   else {
     const age = Math.max(0, serverNow() - lastFrameMs);
     text("age", `${(age / 1000).toFixed(1)} s ago`);
@@ -250,6 +252,7 @@ function connect() {
     const snap = JSON.parse(e.data);
     clockOffset = snap.server_time_ms - Date.now();
     if (typeof snap.stale_ms === "number") STALE_MS = snap.stale_ms;
+    serverStatus = typeof snap.status === "string" ? snap.status : "";
     battery.length = 0;
     for (const p of snap.battery) battery.push(p);
     for (const k of Object.keys(latest)) delete latest[k];

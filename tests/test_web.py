@@ -577,3 +577,36 @@ def test_gateway_table_expiry_follows_liveliness() -> None:
         health(f"fake{i}")
     assert len(hub.gateways) <= server.MAX_GATEWAYS and "real" in hub.gateways
     assert json.loads(hub.snapshot_json())["gateways"]
+
+
+def test_ifi_web_started_after_the_source_stopped_shows_cached_frames_stale(
+        tmp_path, browser) -> None:
+    zport = free_port()
+    router = zenoh.open(router_config(zport))
+    capture = tmp_path / "short.bin"
+    capture.write_bytes(Simulator().stream(60))
+    gw = GatewayProc(["--replay", str(capture), "--speed", "4", "--no-multicast", "--name",
+                      "cache-gw", "--mode", "client", "--connect", ep(zport)],
+                     tmp_path / "gw.log")
+    web = None
+    try:
+        with client(zport) as c:
+            done = wait_for(lambda: (lambda h: h if h and h.source_state == "finished"
+                                     else None)(c.health("cache-gw", timeout=1.0)),
+                            40, "the replay to finish")
+            last = c.latest("status", 1234)
+            assert last is not None
+        ended = last.rx_time_ns / 1e9
+        wait_for(lambda: time.time() - ended > 4, 10, "the last frame to be 4 s old")
+        assert done.source_state == "finished"
+        web = Web(zport)  # joins late: the gateway's cache hands it the last frames
+        wait_for(lambda: web.snapshot()["latest"].get("status"), 20, "the cached frames")
+        browser.get(web.url)
+        wait_for(lambda: state_of(browser) != "waiting" or None, 5, "the first render")
+        assert state_of(browser) == "stale"
+        assert float(text_of(browser, "age").split()[0]) > 3.0
+    finally:
+        gw.stop()
+        if web is not None:
+            web.stop()
+        router.close()

@@ -86,6 +86,12 @@ class GatewayState:
     ever_alive: bool = False  # had a liveliness token: kept longer once gone
     health: str | None = None  # JSON text of the newest health message
     health_at_ms: float = 0.0  # server time it arrived
+    team: int | None = None  # the team its health says it serves
+    # Our clock minus the gateway's, plus the delay: arrival - time_ns over recent health,
+    # the smallest being the least delayed. Lets a frame from a cache (a late join) count its
+    # age from when the gateway read it, not from when it reached us.
+    offsets: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=10))
     changed_at: float = field(default_factory=time.monotonic)  # last health, token or loss
 
 
@@ -94,6 +100,7 @@ class Hub:
 
     def __init__(self) -> None:
         self.latest: dict[str, str] = {}  # frame kind -> JSON text
+        self._latest_obj: dict[str, dict[str, Any]] = {}  # the same, before serialising
         self.battery: collections.deque[tuple[float, float, float]] = collections.deque()
         self.gateways: dict[str, GatewayState] = {}
         self._gateways_json: str | None = None
@@ -130,8 +137,9 @@ class Hub:
             return  # another robot's frames, while the one shown is still talking
         if previous is not None and msg.team != previous:  # the view moves to a new robot
             self.latest.clear()
+            self._latest_obj.clear()
             self.battery.clear()
-        now_ms = time.time() * 1000
+        now_ms = self._received_ms(msg.team, msg.rx_time_ns, time.time() * 1000)
         payload = json_dict(msg)
         payload["server_time_ms"] = now_ms
         text = to_json(payload)
@@ -145,7 +153,35 @@ class Hub:
             while self.battery and now_ms - self.battery[0][0] > BATTERY_HISTORY_S * 1000:
                 self.battery.popleft()
         self.latest[msg.FRAME] = text
+        self._latest_obj[msg.FRAME] = payload
         self._offer(msg.FRAME, text)
+
+    def _offset(self, team: int) -> float | None:
+        best = [min(g.offsets) for g in self.gateways.values()
+                if g.alive and g.team == team and g.offsets]
+        return min(best) if best else None
+
+    def _received_ms(self, team: int, rx_time_ns: int, now_ms: float) -> float:
+        """When a frame counts as received: now, or earlier if the gateway read it earlier
+        (a cached frame handed over on joining, from a source that has stopped since)."""
+        offset = self._offset(team)
+        if offset is None or not isinstance(rx_time_ns, int) or rx_time_ns <= 0:
+            return now_ms
+        return min(now_ms, rx_time_ns / 1e6 + offset)
+
+    def _restamp(self, team: int) -> None:
+        """Frames that arrived before their gateway's first health: date them now."""
+        for kind, payload in list(self._latest_obj.items()):
+            if payload.get("team") != team:
+                continue
+            when = self._received_ms(team, payload.get("rx_time_ns", 0),
+                                     payload["server_time_ms"])
+            if when < payload["server_time_ms"]:
+                payload["server_time_ms"] = when
+                text = to_json(payload)
+                if text is not None:
+                    self.latest[kind] = text
+                    self._offer(kind, text)
 
     def on_health(self, msg: Health) -> None:
         payload = json_dict(msg)
@@ -160,14 +196,23 @@ class Hub:
         if gw is None:
             return
         gw.health, gw.health_at_ms, gw.changed_at = text, now_ms, time.monotonic()
+        first = not gw.offsets
+        if isinstance(msg.time_ns, int) and msg.time_ns > 0 and isinstance(msg.team, int):
+            gw.team = msg.team
+            gw.offsets.append(now_ms - msg.time_ns / 1e6)
+            if first and gw.alive:
+                self._restamp(msg.team)
         self._gateways_changed()
 
     def on_token(self, name: str, alive: bool) -> None:
         gw = self.gateways.get(name) if not alive else self._gateway(name)
         if gw is None:
             return
+        was_alive = gw.alive
         gw.alive, gw.changed_at = alive, time.monotonic()
         gw.ever_alive |= alive
+        if alive and not was_alive and gw.offsets and gw.team is not None:
+            self._restamp(gw.team)
         self._gateways_changed()
 
     def _gateway(self, name: str) -> GatewayState | None:

@@ -401,3 +401,37 @@ def test_packages_build_without_packaging_warnings(tmp_path: Path) -> None:
                     "project.license` as a TOML table"):
         assert warning not in text, warning
     assert len(list(tmp_path.glob("*.whl"))) == 2
+
+
+def test_ifi_watch_started_after_the_source_stopped_never_says_live(tmp_path: Path) -> None:
+    from gwutil import client
+
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    capture = tmp_path / "short.bin"
+    from ifi_client.protocol.simulator import Simulator
+
+    capture.write_bytes(Simulator().stream(60))
+    gw = GatewayProc(["--replay", str(capture), "--speed", "4", "--no-multicast", "--name",
+                      "cache-gw", "--mode", "client", "--connect", ep(port)],
+                     tmp_path / "gw.log")
+    watch = None
+    try:
+        with client(port) as c:
+            wait_for(lambda: (lambda h: h is not None and h.source_state == "finished")(
+                c.health("cache-gw", timeout=1.0)), 40, "the replay to finish")
+            last = c.latest("status", 1234)
+        assert last is not None
+        wait_for(lambda: time.time() - last.rx_time_ns / 1e9 > 4, 10, "the data to age")
+        watch = Proc(TOOLS["ifi-watch"] + ["--mode", "client", "--connect", ep(port),
+                                           "--no-multicast"])
+        wait_for(lambda: "STALE" in "".join(watch.out), 20, "the view")
+    finally:
+        gw.stop()
+        if watch is not None:
+            watch.stop()
+        router.close()
+    screens = "".join(watch.out).split("\x1b[H")
+    with_data = [x for x in screens if "main battery" in x]
+    assert with_data, screens[-1]
+    assert not any("\x1b[32mlive" in x for x in with_data)  # never live, from the first screen

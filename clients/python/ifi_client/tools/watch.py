@@ -9,6 +9,7 @@ codes must not retitle the window or clear the screen.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import signal
 import sys
@@ -33,6 +34,8 @@ from ifi_client.tools.args import OneLineParser, int_range, run
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
+MAX_GATEWAYS = 16  # clock offsets kept, one per gateway name
+DATING_S = 2.0  # at start, how long frames wait for a health message to date them
 NOTHING_HEARD_S = 3.0  # --json says on stderr that no gateway answered after this long
 EXIT_INTERRUPTED = 130
 
@@ -66,30 +69,58 @@ def led(on: bool, colour: str) -> str:
 
 
 class View:
+    """What the screen shows. Ages are wall-clock seconds since a frame was read: a frame
+    handed over from a gateway's cache at start counts from when the gateway read it
+    (``rx_time_ns`` moved onto our clock by the smallest health-arrival difference seen), so
+    old data from a stopped source is STALE from the first screen, not live for a second."""
+
     def __init__(self) -> None:
         self.latest: dict[str, Frame] = {}
         self.health: Health | None = None
-        self.last_rx = 0.0
+        self.last_rx = 0.0  # time.time() the newest frame counts as read
+        self.offsets: dict[str, tuple[int, collections.deque[float]]] = {}  # name: team, diffs
         self.lock = threading.Lock()
         self.changed = threading.Event()
+        self.started = time.monotonic()
+
+    def _read_at(self, frame: Frame, now: float) -> float:
+        diffs = [min(d) for team, d in self.offsets.values() if team == frame.team and d]
+        if not diffs or not isinstance(frame.rx_time_ns, int) or frame.rx_time_ns <= 0:
+            return now
+        return min(now, frame.rx_time_ns / 1e9 + min(diffs))
 
     def on_frame(self, msg: Message) -> None:
         if isinstance(msg, Frame):
             with self.lock:
                 self.latest[msg.FRAME] = msg
-                self.last_rx = time.monotonic()
+                self.last_rx = max(self.last_rx, self._read_at(msg, time.time()))
             self.changed.set()
 
     def on_health(self, h: Health) -> None:
+        now = time.time()
         with self.lock:
             self.health = h
+            if isinstance(h.time_ns, int) and h.time_ns > 0 and isinstance(h.team, int) and (
+                    h.name in self.offsets or len(self.offsets) < MAX_GATEWAYS):
+                first = h.name not in self.offsets
+                entry = self.offsets.setdefault(h.name, (h.team, collections.deque(maxlen=10)))
+                if entry[0] != h.team:
+                    entry = self.offsets[h.name] = (h.team, collections.deque(maxlen=10))
+                entry[1].append(now - h.time_ns / 1e9)
+                if first and self.latest:  # frames came before this health: date them now
+                    self.last_rx = min(self.last_rx, max(self._read_at(f, self.last_rx)
+                                                         for f in self.latest.values()))
         self.changed.set()
 
     def render(self) -> list[str]:
         with self.lock:
             latest = dict(self.latest)
             h = self.health
-            age = time.monotonic() - self.last_rx if self.last_rx else None
+            age = max(0.0, time.time() - self.last_rx) if self.last_rx else None
+            frame = next(iter(self.latest.values()), None)
+            if (age is not None and frame is not None and time.monotonic() - self.started
+                    < DATING_S and not any(t == frame.team for t, _ in self.offsets.values())):
+                age = None  # cached frames at start: no "live" before they can be dated
         lines = []
         any_frame = next(iter(latest.values()), None)
         title = "ifi-watch"

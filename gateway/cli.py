@@ -12,7 +12,7 @@ from gateway import __version__
 from gateway.serve import add_serve_parser, cmd_serve
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.names import MapError, load_map
-from ifi_client.protocol.recording import CaptureError
+from ifi_client.protocol.recording import CaptureError, Damage
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import SOURCES
 from ifi_client.tools.args import (
@@ -22,7 +22,7 @@ from ifi_client.tools.args import (
     int_range,
     positive_float,
 )
-from ifi_client.tools.decode import decode_file, summary, write_jsonl
+from ifi_client.tools.decode import decode_file, problems, summary, write_jsonl
 
 
 def _faults(text: str) -> Faults:
@@ -74,6 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _report(args: argparse.Namespace, decoder: Any, damage: list[Damage]) -> int:
+    lines, code = problems(args.file, decoder.stats, damage)
+    for line in lines:
+        print(f"ifi-gateway: {line}", file=sys.stderr)
+    return code
+
+
 def cmd_decode(args: argparse.Namespace) -> int:
     team_map = None
     if args.map:
@@ -81,11 +88,13 @@ def cmd_decode(args: argparse.Namespace) -> int:
             team_map = load_map(args.map)
         except MapError as e:
             raise UsageError(str(e)) from None
+    damage: list[Damage] = []
     if args.format == "jsonl" and team_map is None:
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
+                              damage=damage)
         if not args.quiet:
             print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        return 0
+        return _report(args, decoder, damage)
     from gateway import export
 
     stem = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
@@ -107,7 +116,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
     write = writers[0].write if len(writers) == 1 else (
         lambda frame: [w.write(frame) for w in writers])
     try:
-        decoder = decode_file(args.file, write, args.source, args.battery_scale)
+        decoder = decode_file(args.file, write, args.source, args.battery_scale,
+                              damage=damage)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
@@ -120,7 +130,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
         paths = [p for w in writers for p in w.paths]
         if paths:
             print("wrote " + ", ".join(paths), file=sys.stderr)
-    return 0
+    return _report(args, decoder, damage)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

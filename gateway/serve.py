@@ -356,6 +356,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             publisher.close()
             raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
         source.idle_timeout = FLUSH_EVERY_S  # the reader flushes the recording when idle too
+        log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                             battery_scale=args.battery_scale)
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)

@@ -67,3 +67,8 @@ class SourceMode(str, Enum):
 def frame_type(packet: bytes | bytearray, start: int = 0) -> int:
     """The two frame-type bits of the packet at ``start`` as one of the ``TYPE_*`` codes."""
     return (packet[start + CTRL_C_OFFSET] >> 6 & 2) | (packet[start + CTRL_A_OFFSET] >> 4 & 1)
+
+
+def team_of(packet: bytes | bytearray, start: int = 0) -> int:
+    """The team number of the packet at ``start``: CTRL_A bits 3-0, then CTRL_B."""
+    return (packet[start + CTRL_A_OFFSET] & 0x0F) << 8 | packet[start + CTRL_B_OFFSET]

@@ -1,17 +1,21 @@
 """``ifi-watch``: a live terminal view of a robot's telemetry (works over SSH), or JSON lines.
 
 The view redraws in place with plain ANSI escapes (no curses, so it also works in a dumb pipe
-to ``less -R``), at most 20 times a second however fast packets arrive.
+to ``less -R``), at most 20 times a second however fast packets arrive. Every string that
+came over the network goes through ``clean`` first: a health message whose name holds escape
+codes must not retitle the window or clear the screen.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import signal
 import sys
 import threading
 import time
+import unicodedata
 from collections.abc import Sequence
 
 from ifi_client.client import Client, client_for_tool
@@ -26,10 +30,21 @@ from ifi_client.protocol.messages import (
     StatusFrame,
     json_dict,
 )
+from ifi_client.tools.args import OneLineParser, int_range, run
 from ifi_client.tools.maparg import add_map_argument, load_map_arg, named_lines, use_maps
 
 STALE_AFTER_S = 1.0
 REDRAW_S = 0.05
+MAX_GATEWAYS = 16  # clock offsets kept, one per gateway name
+DATING_S = 2.0  # at start, how long frames wait for a health message to date them
+NOTHING_HEARD_S = 3.0  # --json says on stderr that no gateway answered after this long
+EXIT_INTERRUPTED = 130
+
+
+def clean(value: object) -> str:
+    """A string from the network, safe for a terminal: control and format characters (ESC,
+    BEL, C1 codes, bidi overrides) dropped."""
+    return "".join(c for c in str(value) if unicodedata.category(c) not in ("Cc", "Cf"))
 
 
 def to_json(msg: Message) -> str:
@@ -55,32 +70,60 @@ def led(on: bool, colour: str) -> str:
 
 
 class View:
+    """What the screen shows. Ages are wall-clock seconds since a frame was read: a frame
+    handed over from a gateway's cache at start counts from when the gateway read it
+    (``rx_time_ns`` moved onto our clock by the smallest health-arrival difference seen), so
+    old data from a stopped source is STALE from the first screen, not live for a second."""
+
     named_from: Client | None = None  # where named values come from (the team's map)
 
     def __init__(self) -> None:
         self.latest: dict[str, Frame] = {}
         self.health: Health | None = None
-        self.last_rx = 0.0
+        self.last_rx = 0.0  # time.time() the newest frame counts as read
+        self.offsets: dict[str, tuple[int, collections.deque[float]]] = {}  # name: team, diffs
         self.lock = threading.Lock()
         self.changed = threading.Event()
+        self.started = time.monotonic()
+
+    def _read_at(self, frame: Frame, now: float) -> float:
+        diffs = [min(d) for team, d in self.offsets.values() if team == frame.team and d]
+        if not diffs or not isinstance(frame.rx_time_ns, int) or frame.rx_time_ns <= 0:
+            return now
+        return min(now, frame.rx_time_ns / 1e9 + min(diffs))
 
     def on_frame(self, msg: Message) -> None:
         if isinstance(msg, Frame):
             with self.lock:
                 self.latest[msg.FRAME] = msg
-                self.last_rx = time.monotonic()
+                self.last_rx = max(self.last_rx, self._read_at(msg, time.time()))
             self.changed.set()
 
     def on_health(self, h: Health) -> None:
+        now = time.time()
         with self.lock:
             self.health = h
+            if isinstance(h.time_ns, int) and h.time_ns > 0 and isinstance(h.team, int) and (
+                    h.name in self.offsets or len(self.offsets) < MAX_GATEWAYS):
+                first = h.name not in self.offsets
+                entry = self.offsets.setdefault(h.name, (h.team, collections.deque(maxlen=10)))
+                if entry[0] != h.team:
+                    entry = self.offsets[h.name] = (h.team, collections.deque(maxlen=10))
+                entry[1].append(now - h.time_ns / 1e9)
+                if first and self.latest:  # frames came before this health: date them now
+                    self.last_rx = min(self.last_rx, max(self._read_at(f, self.last_rx)
+                                                         for f in self.latest.values()))
         self.changed.set()
 
     def render(self) -> list[str]:
         with self.lock:
             latest = dict(self.latest)
             h = self.health
-            age = time.monotonic() - self.last_rx if self.last_rx else None
+            age = max(0.0, time.time() - self.last_rx) if self.last_rx else None
+            frame = next(iter(self.latest.values()), None)
+            if (age is not None and frame is not None and time.monotonic() - self.started
+                    < DATING_S and not any(t == frame.team for t, _ in self.offsets.values())):
+                age = None  # cached frames at start: no "live" before they can be dated
         lines = []
         any_frame = next(iter(latest.values()), None)
         title = "ifi-watch"
@@ -94,9 +137,10 @@ class View:
             title += "  \x1b[32mlive\x1b[0m"
         lines.append(title)
         if h is not None:
-            rates = " ".join(f"{k} {v:.1f}/s" for k, v in h.rates_hz.items() if v)
-            lines.append(f"gateway {h.name}  {h.source} [{h.source_state}]  mode "
-                         f"{h.detected_mode or '?'}  {rates or 'no packets'}")
+            rates = " ".join(f"{clean(k)} {v:.1f}/s" for k, v in h.rates_hz.items() if v)
+            lines.append(f"gateway {clean(h.name)}  {clean(h.source)} "
+                         f"[{clean(h.source_state)}]  mode "
+                         f"{clean(h.detected_mode) or '?'}  {rates or 'no packets'}")
             lines.append(f"  discarded {h.bytes_discarded} B  resyncs {h.resyncs}  reconnects "
                          f"{h.reconnects}  teams {list(h.teams_seen)}")
         lines.append("")
@@ -146,12 +190,17 @@ class View:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="ifi-watch", description="live view of ifi-gateway data")
+    return run("ifi-watch", lambda: _main(argv))
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    ap = OneLineParser(prog="ifi-watch", description="live view of ifi-gateway data")
     ap.add_argument("--json", action="store_true", help="print messages as JSON lines")
     ap.add_argument("--frames", default="*", choices=("*", "oi", "legacy", "extended", "status",
                                                       "raw"),
                     help="with --json: which messages (default every frame kind)")
-    ap.add_argument("--count", type=int, default=0, help="with --json: stop after N messages")
+    ap.add_argument("--count", type=int_range(0, 2**63 - 1, "--count"), default=0,
+                    help="with --json: stop after N messages (Ctrl-C before that exits 130)")
     add_tool_arguments(ap)
     add_map_argument(ap)
     args = ap.parse_args(argv)
@@ -171,19 +220,42 @@ def _run_json(client: Client, args: argparse.Namespace, stop: threading.Event) -
     sub = client.subscribe(args.frames, team=args.team)
     n = 0
     out = sys.stdout
+    started = time.monotonic()
+    told = False
     try:
         while not stop.is_set():
             msg = sub.get(timeout=0.2)
             if msg is None:
+                if not n and not told and time.monotonic() - started > NOTHING_HEARD_S:
+                    told = True
+                    _say_nothing_heard(client, args)
                 continue
+            if told and not n:
+                print("ifi-watch: data arrived", file=sys.stderr, flush=True)
             out.write(to_json(msg) + "\n")
             out.flush()
             n += 1
             if args.count and n >= args.count:
-                break
+                return 0
     except BrokenPipeError:
-        pass
-    return 0
+        return 0
+    # Stopped by a signal: short of --count is not the complete answer a script asked for.
+    return EXIT_INTERRUPTED if args.count else 0
+
+
+def _say_nothing_heard(client: Client, args: argparse.Namespace) -> None:
+    key = client.key(args.frames, args.team)
+    try:
+        names = client.gateways(timeout=1.0)
+    except Exception:  # a query failing must not stop the wait
+        names = []
+    if names:
+        what = (f"gateway {', '.join(clean(n) for n in names)} is up but nothing arrived on "
+                f"{key}")
+    else:
+        what = f"no gateway found (no liveliness token under {args.prefix}/gateway/)"
+    print(f"ifi-watch: {what} after {NOTHING_HEARD_S:.0f} s; still waiting", file=sys.stderr,
+          flush=True)
 
 
 def _run_view(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:

@@ -22,6 +22,7 @@ from ifi_client.protocol.stream import (
 
 RC = Simulator(source="rc", team=1234)
 OI = Simulator(source="oi", team=1234)
+OI_PLUGGED = Simulator(source="oi", team=1234, unplugged=())
 
 
 def frames_of(items: list) -> list[bytes]:
@@ -85,11 +86,18 @@ def test_every_frame_keeps_the_time_its_last_byte_arrived() -> None:
 
 
 def test_held_packets_are_accounted() -> None:
+    d = StreamDecoder(source="rc", confirm=True)
+    d.receive_data(RC.stream(5))  # the fifth waits for the sixth's marker
+    assert d.held == 1 and d.stats.packets_total == 4
+    check_accounting(d)
+    d.end_of_stream()
+    assert d.held == 0 and d.stats.packets_total == 5
+    check_accounting(d)
     d = StreamDecoder()
-    d.receive_data(OI.stream(5))  # five constant-type packets: not yet enough to say OI
+    d.receive_data(b"".join(OI_PLUGGED.packet(i) for i in range(5)))  # not yet enough for OI
     assert d.held == 5 and d.detected is None
     check_accounting(d)
-    d.receive_data(OI.packet(5))
+    d.receive_data(OI_PLUGGED.packet(5))
     assert d.held == 0 and d.detected == "oi"
     check_accounting(d)
 
@@ -259,8 +267,16 @@ def test_no_frames_from_ff_heavy_noise() -> None:
 
 
 def test_no_frames_from_repeating_ff_patterns() -> None:
-    for pattern in (b"\xff", b"\xff\xff\x00", b"\xff\xff" + bytes(24), b"\xff" * 25 + b"\x00"):
+    # FF alone reads team 4095 on channel 63 with a constant number; the last pattern makes
+    # 24 equally valid phases that nothing ever tells apart.
+    for pattern in (b"\xff", b"\xff\xff\x00", b"\xff" * 25 + b"\x00"):
         assert decode_all(pattern * 2000) == [], pattern
+
+
+def test_one_packet_repeated_is_a_stream() -> None:
+    # Marker, team 0, channel 0, Legacy bits, a constant packet number: nothing in the
+    # structure says it is not a robot, so it decodes (on the long chain).
+    assert decode_all((b"\xff\xff" + bytes(24)) * 100) == [b"\xff\xff" + bytes(24)] * 100
 
 
 # -- auto detection ----------------------------------------------------------------------------

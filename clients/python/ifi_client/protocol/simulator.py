@@ -60,7 +60,8 @@ PACKET_PERIOD_S = 0.0262  # one controller loop
 PACKET_RATE_HZ = 1 / PACKET_PERIOD_S
 
 # Frame-type bits to set: (CTRL_A bit 4, CTRL_C bit 7).
-_RC_CYCLE = ((1, 1), (1, 0), (0, 0))  # Status, Extended, Legacy
+_TYPE_BITS = {"status": (1, 1), "extended": (1, 0), "legacy": (0, 0)}
+PACKET_NUMBERS = ("increment", "constant", "decrement", "shared-by-triplet", "random")
 _BREAKER_PERIOD = 1500  # packets, ~40 s
 _BREAKER_LENGTH = 120  # ~3 s
 
@@ -83,10 +84,25 @@ class Simulator:
     seed: int = 0
     first_packet_number: int = 0
     battery_scale: float = DEFAULT_BATTERY_SCALE
+    #: how the packet number behaves: one of ``PACKET_NUMBERS``
+    packet_numbers: str = "increment"
+    #: RC frame order, repeating (``("legacy",)``: RC firmware before 2004)
+    order: tuple[str, ...] = ("status", "extended", "legacy")
+    #: OI ports with nothing plugged in: every axis reads 255
+    unplugged: tuple[int, ...] = (3, 4)
+    #: jumper moves: ``(packet index, "rc" | "oi")``, in order
+    jumper: tuple[tuple[int, str], ...] = ()
 
     def __post_init__(self) -> None:
         if self.source not in ("rc", "oi"):
             raise ValueError(f"simulator source must be rc or oi, not {self.source!r}")
+        if self.packet_numbers not in PACKET_NUMBERS:
+            raise ValueError(f"packet_numbers must be one of {', '.join(PACKET_NUMBERS)}, "
+                             f"not {self.packet_numbers!r}")
+        if not self.order or any(k not in _TYPE_BITS for k in self.order):
+            raise ValueError(f"order must name status, extended or legacy frames: {self.order}")
+        if any(m not in ("rc", "oi") for _, m in self.jumper):
+            raise ValueError(f"jumper moves must be to rc or oi: {self.jumper}")
         if not 0 <= self.team <= 4095:
             raise ValueError(f"team must be 0-4095, not {self.team}")
         if not 0 <= self.channel <= 63:
@@ -106,9 +122,10 @@ class Simulator:
         p[0] = p[1] = 0xFF
         rng = random.Random(self.seed * 1_000_003 + i)
         t = i * PACKET_PERIOD_S
-        if self.source == "rc":
-            bit_a, bit_c = _RC_CYCLE[i % 3]
-            (self._status, self._extended, self._legacy)[i % 3](p, i, t, rng)
+        if self.mode_at(i) == "rc":
+            kind = self.order[i % len(self.order)]
+            bit_a, bit_c = _TYPE_BITS[kind]
+            getattr(self, "_" + kind)(p, i, t, rng)
             self._rc_common(p, i, t)
         else:
             bit_a, bit_c = 0, 0
@@ -116,10 +133,31 @@ class Simulator:
         p[CTRL_A_OFFSET] = bit_a << 4 | self.team >> 8
         p[CTRL_B_OFFSET] = self.team & 0xFF
         p[CTRL_C_OFFSET] = bit_c << 7 | self.channel
-        p[PACKET_NUMBER_OFFSET] = (self.first_packet_number + i) & 0xFF
+        p[PACKET_NUMBER_OFFSET] = self.packet_number(i, rng)
         p[CHECKSUM_A_OFFSET] = rng.randrange(256)
         p[CHECKSUM_B_OFFSET] = rng.randrange(256)
         return bytes(p)
+
+    def mode_at(self, i: int) -> str:
+        """The layout packet ``i`` is sent in (where the jumper is)."""
+        mode = self.source
+        for at, m in self.jumper:
+            if at <= i:
+                mode = m
+        return mode
+
+    def packet_number(self, i: int, rng: random.Random) -> int:
+        how = self.packet_numbers
+        first = self.first_packet_number
+        if how == "constant":
+            return first & 0xFF
+        if how == "decrement":
+            return (first - i) & 0xFF
+        if how == "shared-by-triplet":
+            return (first + i // 3) & 0xFF
+        if how == "random":
+            return random.Random(self.seed * 7919 + i * 31 + 5).randrange(256)
+        return (first + i) & 0xFF
 
     # -- the robot ----------------------------------------------------------------------------
 
@@ -198,12 +236,14 @@ class Simulator:
         p[STATUS_USER_WARNING_OFFSET] = 3 if volts < 11.0 else 0
 
     def _oi(self, p: bytearray, i: int, t: float) -> None:
-        axes = (
+        axes = [
             (_axis(t, 5.3, 1.0), _axis(t, 9.0), _axis(t, 17.0), _axis(t, 29.0)),
             (_axis(t, 6.1), _axis(t, 4.4, 2.0), 127, _axis(t, 41.0, 1.0)),
-            (255, 255, 255, 255),
-            (255, 255, 255, 255),
-        )
+            (_axis(t, 7.7, 0.4), _axis(t, 11.0), 127, 127),
+            (_axis(t, 8.3, 2.2), _axis(t, 13.0), 127, 127),
+        ]
+        for port in self.unplugged:
+            axes[port - 1] = (255, 255, 255, 255)
         for offsets, values in zip(OI_PORT_OFFSETS, axes):
             for off, v in zip(offsets, values):
                 p[off] = v
@@ -258,6 +298,8 @@ class FaultInjector:
     seed: int = 1
     intact: list[bytes] = field(default_factory=list)
     damaged: int = 0
+    #: packets whose only damage is a flipped data bit, as sent: no decoder can tell them
+    flipped: list[bytes] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
@@ -274,12 +316,17 @@ class FaultInjector:
         if rng.random() < f.marker:
             out[rng.randrange(2)] ^= 1 << rng.randrange(8)
             hurt = True
+        flipped = False
         if rng.random() < f.flip:
             out[rng.randrange(2, PACKET_SIZE)] ^= 1 << rng.randrange(8)
+            flipped = not hurt
             hurt = True
         if rng.random() < f.drop:
             del out[rng.randrange(PACKET_SIZE)]
             hurt = True
+            flipped = False
+        if flipped:
+            self.flipped.append(bytes(out))
         if hurt:
             self.damaged += 1
         else:

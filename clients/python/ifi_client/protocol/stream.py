@@ -5,39 +5,64 @@ the time they arrived, and gets back a list of ``Event`` objects in stream order
 frames (``Frame`` is an ``Event``, stamped with ``seq`` and that time) and events for
 everything else. Wire data never makes it raise.
 
-How it keeps sync. The line has no checksum and no escaping, and ``FF FF`` appears inside data
-(unplugged joysticks read 255; PWMs sit at 255), so a marker alone proves nothing. The decoder
-is in one of two states:
+The sync rule. The line has no checksum and no escaping, and ``FF FF`` appears inside data
+(unplugged joysticks read 255; PWMs sit at 255), so a marker alone proves nothing; nor can the
+packet number be required to count, since nobody has seen what a real OI puts there. A phase is
+proven by structure: packets exactly 26 bytes apart, each with the marker, one team, one channel
+and frame-type bits the mode allows (fixed ``rc``: never the undefined pair; fixed ``oi``: one
+constant pair). The packet number is evidence only:
 
-* Hunting. Each ``FF FF`` is a candidate. A candidate is accepted only as the start of a chain
-  of ``LOCK_PACKETS`` packets spaced exactly 26 bytes apart, each with the marker, one team
-  number, a frame type allowed by the mode, and a packet number that advances by 1 to
-  ``MAX_PACKET_STEP``. Before accepting, every other candidate in the next 25 bytes is tried
-  too: when a repeated ``FF FF`` in the data forms a second plausible chain, the two are
-  compared over up to ``RESOLVE_PACKETS`` packets (longer valid run first, then more packet
-  numbers advancing by exactly 1). A rejected candidate is retried from its next byte, as
-  rust-mavlink and gpsd do, so a real packet hidden behind a false marker is never lost.
-  Hunting emits the whole verified chain at once, so no packet is lost to locking.
-* Locked. The next packet must start exactly 26 bytes on; it is checked (marker, team, packet
-  number step, frame type) and emitted the moment its 26th byte arrives. Any failed check drops
-  the lock and hunting resumes from the byte after the start of the last accepted packet, since
-  a dropped byte may have made that packet's tail the start of the next one.
+* a chain of ``LOCK_PACKETS`` packets whose numbers step by 1 to ``MAX_PACKET_STEP`` proves a
+  first lock; without that (numbers constant, repeating, counting down, random) it takes
+  ``LONG_PACKETS``. Re-locking on the team and channel already proven takes ``LOCK_PACKETS``
+  whatever the numbers do; another team takes ``RESOLVE_PACKETS`` counting or ``LONG_PACKETS``.
+  Team 4095 on channel 63 is what a phase of ``FF`` bytes reads: it must count
+  (``RESOLVE_PACKETS``, at most two steps off) and is never backfilled.
+* every other candidate marker in the next ``RIVAL_WINDOW`` bytes whose phase holds for
+  ``LOCK_PACKETS`` is a rival. Rivals are ranked, over ``RESOLVE_PACKETS`` packets (at least the
+  proof's length), by: the proven team and channel, packet numbers stepping by exactly 1, the
+  longer consistent run, rotating frame types (RC), a team that is not the FF phase's. When the
+  best two are equal the comparison goes on for up to ``MAX_RIVAL_PACKETS``, deciding as soon as
+  the data tells them apart; if it never does, nothing is published from either, the candidate
+  is dropped and ``PhaseUndecided`` says so (once per episode).
+* a rejected candidate is retried from its next byte, as rust-mavlink and gpsd do, so a real
+  packet hidden behind a false marker is never lost. Hunting emits the whole proven chain at
+  once, and backfills packets stranded between the lost lock and the new one (same team and
+  channel, whole packets, no overlap), so no packet is lost to locking.
+* Locked: the next packet must start exactly 26 bytes on, with the marker, team and channel
+  (and, fixed ``oi``, the type bits). A repeated or skipped packet number is not a fault. It is
+  emitted the moment its 26th byte arrives. Any failed check drops the lock and hunting resumes
+  from the byte after the start of the last accepted packet, since a dropped byte may have made
+  that packet's tail the start of the next one.
+* ``confirm=True`` (files, ``serve --confirm``): a packet is emitted only once its boundary is
+  confirmed, by the next packet's marker, team and channel where they were due, or, after a lost
+  lock, by the next accepted packet starting at or after its end (one that starts inside it
+  shows it lost a byte: it is dropped). This costs one inter-packet gap of latency.
+
+The mode rule. ``rc`` and ``oi`` are fixed. ``auto`` holds accepted packets until the layout is
+proven and then releases them decoded in it: RC once three packets in a row each change type,
+OI once ``DETECT_PACKETS`` in a row share one (``LOCK_PACKETS`` when re-proving an OI already
+seen); after ``MAX_HOLD`` undecided packets, RC. It goes on checking while locked, so the mode
+follows the jumper: in RC a packet whose type repeats its predecessor's or breaks the learned
+rotation, in OI a packet of another type, starts holding again, and every new lock re-proves the
+mode. A decision that differs from the last one is a ``SourceChanged`` event with the stream
+offset of the first packet in the new layout. A constant type (Legacy-only RC firmware before
+2004) reads as OI: such a robot needs ``source="rc"``, where any order of frames decodes.
+Under a clean switch at a packet boundary, the one packet before the break can belong to either
+layout when its type bits read the same; it stays in the old layout.
 
 Bytes are accounted exactly: ``bytes_in == 26 * (packets + held) + bytes_discarded -
-bytes_shared + pending`` where ``held`` counts accepted packets an ``auto`` stream still holds
-while it detects the mode, and ``bytes_shared`` counts bytes that ended up in two accepted
-packets (a packet that began inside a damaged one). Memory is bounded: between calls the
-decoder keeps at most a few hundred bytes (the rival window plus the longest comparison, or
-the backfill window) and at most ``DETECT_PACKETS`` held packets.
-
-The source mode: ``rc`` and ``oi`` are fixed; ``auto`` holds the first accepted packets until
-the frame-type bits either change (RC: three interlaced frames) or stay constant for
-``DETECT_PACKETS`` packets (OI), then releases them all decoded in the detected layout.
+bytes_shared + pending`` where ``held`` counts accepted packets not yet emitted (held while the
+mode is proven, or waiting for their boundary to be confirmed), and ``bytes_shared`` counts
+bytes that ended up in two accepted packets (a packet that began inside a damaged one). Memory
+is bounded: the buffer holds at most the rival comparison (``MAX_RIVAL_PACKETS`` packets plus
+the window) or the backfill window, and at most ``MAX_HOLD`` held packets.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Final
 
 from ifi_client.protocol.layout import (
@@ -56,10 +81,15 @@ from ifi_client.protocol.packet import decode_packet
 
 LOCK_PACKETS = 3
 RESOLVE_PACKETS = 8
+LONG_PACKETS = 16  # a chain whose packet numbers do not count
+MAX_RIVAL_PACKETS = 96  # how long equally valid phases are compared before giving up
 DETECT_PACKETS = 6
+MAX_HOLD = 24  # held packets of a layout neither rule settles: taken as RC
 RIVAL_WINDOW = 2 * 26  # bytes after a valid candidate searched for a better phase
-BACKFILL_BYTES = 6 * 26  # how far back stranded packets are looked for
+BACKFILL_BYTES = LONG_PACKETS * 26  # how far back stranded packets are looked for
 MAX_PACKET_STEP = 8  # a few whole packets may be lost on the radio link
+HEADER = CTRL_C_OFFSET + 1  # marker and control bytes: what confirms a boundary
+FF_TEAM, FF_CHANNEL = 0xFFF, 0x3F  # what a phase made of FF bytes reads
 
 SOURCES = tuple(m.value for m in SourceMode)
 
@@ -102,6 +132,26 @@ class SourceDetected(Event):
     source: SourceMode  # RC or OI
 
 
+@dataclass(frozen=True, slots=True)
+class SourceChanged(Event):
+    """The layout changed mid-stream (the jumper moved): packets from stream byte ``offset``
+    on are decoded as ``new``."""
+
+    old: SourceMode
+    new: SourceMode
+    offset: int
+
+
+@dataclass(frozen=True, slots=True)
+class PhaseUndecided(Event):
+    """``rivals`` phases, the first at stream byte ``offset``, stayed equally valid for
+    ``MAX_RIVAL_PACKETS`` packets: nothing is published from them until the data tells them
+    apart."""
+
+    offset: int
+    rivals: int
+
+
 def _new_packet_counts() -> dict[str, int]:
     return {"oi": 0, "legacy": 0, "extended": 0, "status": 0, "undefined": 0}
 
@@ -118,6 +168,8 @@ class DecoderStats:
     resyncs: int = 0  # locks lost
     candidates_rejected: int = 0
     team_changes: int = 0
+    mode_changes: int = 0
+    phases_undecided: int = 0
 
     @property
     def packets_total(self) -> int:
@@ -142,6 +194,9 @@ class _NeedData:
 
 
 NEED_DATA: Final = _NeedData()
+_TIE: Final = "tie"
+
+Score = tuple[bool, int, int, int, bool]
 
 
 class StreamDecoder:
@@ -152,6 +207,7 @@ class StreamDecoder:
         source: SourceMode | str = SourceMode.AUTO,
         battery_scale: float = DEFAULT_BATTERY_SCALE,
         first_seq: int = 0,
+        confirm: bool = False,
     ) -> None:
         try:
             self.source = SourceMode(source)
@@ -160,20 +216,27 @@ class StreamDecoder:
             raise ValueError(f"source must be one of {valid}, not {source!r}") from None
         self.detected: SourceMode | None = None if self.source is SourceMode.AUTO else self.source
         self.battery_scale = battery_scale
+        self.confirm = confirm
         self.stats = DecoderStats()
         self.next_seq = first_seq
         self.team: int | None = None
+        self.phase_undecided = False  # rivals are being compared past RESOLVE_PACKETS, or tied
+        self.mode_changed_at: int | None = None  # stream offset of the last layout change
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
         self._pos = 0  # next candidate start, index into _buf
         self._acct = 0  # bytes of _buf before this index are accounted for
         self._locked = False
-        self._last_start = -1  # index of the last accepted packet, while locked
-        self._last_pn = 0
+        self._last_start = -1  # index of the last accepted packet
         self._channel = 0
         self._prev_team: int | None = None  # team of the lock last lost, for backfill
         self._oi_type = -1  # the constant frame type of an OI stream
-        self._held: list[tuple[int, bytes, int]] = []  # auto mode, undecided: (seq, raw, time)
+        self._proving = self.source is SourceMode.AUTO  # auto: holding until the mode is proven
+        self._succ = [-1, -1, -1, -1]  # RC: the type seen after each type (learned rotation)
+        self._prev_ft = -1
+        self._held: list[tuple[int, bytes, int, int]] = []  # (seq, raw, time, stream offset)
+        self._pending: tuple[bytes, int, int] | None = None  # confirm: (raw, time, offset)
+        self._confirmed_end = 0  # confirm: stream offset of the end of the last emitted packet
         self._chunk_ends: list[tuple[int, int]] = []  # (stream offset of end, rx time)
         self._eof = False
 
@@ -190,8 +253,9 @@ class StreamDecoder:
 
     @property
     def held(self) -> int:
-        """Accepted packets an ``auto`` stream holds until the mode is detected."""
-        return len(self._held)
+        """Accepted packets not yet emitted: held while the mode is proven, or (``confirm``)
+        waiting for their boundary."""
+        return len(self._held) + (self._pending is not None)
 
     def receive_data(
         self, data: bytes | bytearray | memoryview, rx_time_ns: int = 0
@@ -211,7 +275,10 @@ class StreamDecoder:
     def _process(self, events: list, rx_time_ns: int) -> None:
         while True:
             if self._locked:
-                self._run_locked(events, rx_time_ns)
+                if self.confirm:
+                    self._run_locked_confirmed(events, rx_time_ns)
+                else:
+                    self._run_locked(events, rx_time_ns)
                 if self._locked:
                     return
             elif not self._hunt(events):
@@ -219,18 +286,25 @@ class StreamDecoder:
 
     def end_of_stream(self) -> list[Event]:
         """The input has ended (end of a capture): decide everything still waiting on bytes
-        that will never come. Held packets of an undecided ``auto`` stream are released as RC
-        unless three or more of them share one frame type, which only an OI stream does."""
+        that will never come. A packet waiting for its boundary is emitted (nothing follows to
+        contradict it). Held packets of an undecided ``auto`` stream are released as OI when
+        three or more share one frame type, as the last mode when fewer do, else as RC."""
         events: list[Event] = []
         self._eof = True
         try:
             self._process(events, self._chunk_ends[-1][1] if self._chunk_ends else 0)
         finally:
             self._eof = False
+        if self._pending is not None:
+            self._settle(False, events)
         if self._held:
-            types = {frame_type(r) for _, r, _ in self._held}
-            oi = len(types) == 1 and len(self._held) >= 3
-            self._decide(SourceMode.OI if oi else SourceMode.RC, events)
+            types = {frame_type(h[1]) for h in self._held}
+            if len(types) == 1 and len(self._held) >= 3:
+                self._decide(SourceMode.OI, events)
+            elif len(types) == 1 and self.detected is not None:
+                self._decide(self.detected, events)
+            else:
+                self._decide(SourceMode.RC, events)
         # Nothing more is coming: drop what is left, and the lock with it, so bytes fed after
         # this start afresh instead of completing a packet that was already given up on.
         self._drop_buffer(events)
@@ -243,6 +317,8 @@ class StreamDecoder:
         events: list[Event] = []
         if self._locked:
             self._lose_lock(events, "reset")
+        if self._pending is not None:
+            self._settle(False, events)
         self._drop_buffer(events)
         return events
 
@@ -264,11 +340,14 @@ class StreamDecoder:
         assert team is not None
         team_hi = team >> 8
         team_lo = team & 0xFF
-        last_pn = self._last_pn
         channel = self._channel
-        oi_type = self._oi_type
-        holding = self.detected is None
+        fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
+        follow = self.source is SourceMode.AUTO
+        slow = self._proving
         is_oi = self.detected is SourceMode.OI
+        oi_type = self._oi_type
+        succ = self._succ
+        prev = self._prev_ft
         scale = self.battery_scale
         counts = self.stats.packets
         start = q = self._last_start + PACKET_SIZE
@@ -284,19 +363,30 @@ class StreamDecoder:
                 reason = "team"
             elif buf[q + CTRL_C_OFFSET] & 0x3F != channel:
                 reason = "channel"
-            elif not 0 < (buf[q + PACKET_NUMBER_OFFSET] - last_pn) & 0xFF <= MAX_PACKET_STEP:
-                reason = "packet number"
-            elif oi_type >= 0 and (buf[q + CTRL_C_OFFSET] >> 6 & 2
-                                   | buf[q + CTRL_A_OFFSET] >> 4 & 1) != oi_type:
+            elif fixed_oi >= 0 and (buf[q + CTRL_C_OFFSET] >> 6 & 2
+                                    | buf[q + CTRL_A_OFFSET] >> 4 & 1) != fixed_oi:
                 reason = "frame type"
             else:
-                last_pn = buf[q + PACKET_NUMBER_OFFSET]
                 t = rx_time_ns if q + PACKET_SIZE > earlier_end else self._time_at(q + PACKET_SIZE)
-                if holding:
+                if follow and not slow:
+                    ft = buf[q + CTRL_C_OFFSET] >> 6 & 2 | buf[q + CTRL_A_OFFSET] >> 4 & 1
+                    if is_oi:
+                        brk = ft != oi_type
+                    else:
+                        s = succ[prev]
+                        brk = s != ft and (s >= 0 or ft == prev)
+                        if not brk:
+                            succ[prev] = ft
+                            prev = ft
+                    slow = brk
+                if slow:
+                    # Holding: the mode is being proven (or re-proven: the layout broke).
+                    self._prev_ft = prev
                     self._accept(q, events, t)
-                    holding = self.detected is None
+                    slow = self._proving
                     is_oi = self.detected is SourceMode.OI
                     oi_type = self._oi_type
+                    prev = self._prev_ft
                 else:
                     # Packets in lock are contiguous: nothing to discard, nothing shared.
                     raw = bytes(buf[q:q + PACKET_SIZE])
@@ -312,12 +402,49 @@ class StreamDecoder:
                 q += PACKET_SIZE
                 continue
             break
+        self._prev_ft = prev
         if q != start:
             self._last_start = q - PACKET_SIZE
             self._acct = self._pos = q
-        self._last_pn = last_pn
         if not reason and q + 2 <= n and (buf[q] != 0xFF or buf[q + 1] != 0xFF):
             reason = "sync marker"  # don't wait for the rest of a lost packet
+        if reason:
+            self._lose_lock(events, reason)
+
+    def _run_locked_confirmed(self, events: list, rx_time_ns: int) -> None:
+        """``confirm``: a packet waits for the next one's marker, team and channel."""
+        buf = self._buf
+        n = len(buf)
+        team = self.team
+        assert team is not None
+        fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
+        ends = self._chunk_ends
+        earlier_end = ends[-2][0] - self._base if len(ends) > 1 else -1
+        q = self._last_start + PACKET_SIZE
+        reason = ""
+        while q + 2 <= n:
+            if buf[q] != 0xFF or buf[q + 1] != 0xFF:
+                reason = "sync marker"
+                break
+            if q + HEADER > n:
+                break
+            if self._team_at(q) != team or buf[q + CTRL_C_OFFSET] & 0x3F != self._channel:
+                # The marker is where it was due, so the waiting packet is whole: the damage
+                # is in the next one.
+                reason = "team" if self._team_at(q) != team else "channel"
+                if self._pending is not None:
+                    self._settle(False, events)
+                break
+            if self._pending is not None:
+                self._settle(False, events)  # its boundary is where it was due
+            if q + PACKET_SIZE > n:
+                break
+            if fixed_oi >= 0 and frame_type(buf, q) != fixed_oi:
+                reason = "frame type"
+                break
+            t = rx_time_ns if q + PACKET_SIZE > earlier_end else self._time_at(q + PACKET_SIZE)
+            self._accept(q, events, t)
+            q += PACKET_SIZE
         if reason:
             self._lose_lock(events, reason)
 
@@ -332,7 +459,8 @@ class StreamDecoder:
     # -- hunting ------------------------------------------------------------------------------
 
     def _hunt(self, events: list) -> bool:
-        """Look for a chain; returns True once locked, False when more bytes are needed."""
+        """Look for a proven phase; returns True once locked, False when more bytes are
+        needed."""
         buf = self._buf
         while True:
             p = buf.find(SYNC, self._pos)
@@ -340,35 +468,31 @@ class StreamDecoder:
                 self._pos = max(self._pos, len(buf) - 1)
                 return False
             self._pos = p
-            chain = self._is_chain(p)
-            if chain is NEED_DATA:
+            need = self._proof(p)
+            if need is NEED_DATA:
                 return False
-            if not chain:
+            if not need:
                 self.stats.candidates_rejected += 1
                 self._pos = p + 1
                 continue
-            best = self._resolve(p)
+            best = self._resolve(p, need)
             if best is NEED_DATA:
                 return False
+            if best is _TIE:
+                self.stats.candidates_rejected += 1
+                self._pos = p + 1
+                continue
             start, count = best
-            team = self._team_at(start)
-            if team == 0xFFF or (self.team is not None and team != self.team):
-                # Another robot, or a phase made of data bytes: demand the longer proof first.
-                count = self._valid_run(start, RESOLVE_PACKETS)
-                if count is NEED_DATA:
+            if start != p:
+                proof = self._proof(start)
+                if proof is NEED_DATA:
                     return False
-                if self._score(start, count)[:2] < (RESOLVE_PACKETS, RESOLVE_PACKETS - 2):
+                if not proof:
                     self.stats.candidates_rejected += 1
                     self._pos = p + 1
                     continue
             self._lock(start, count, events)
             return True
-
-    def _is_chain(self, p: int) -> bool | _NeedData:
-        """Whether ``p`` starts a chain of ``LOCK_PACKETS`` consistent packets; None if the
-        bytes so far are consistent but too few to tell: NEED_DATA."""
-        count = self._valid_run(p, LOCK_PACKETS)
-        return NEED_DATA if count is NEED_DATA else count == LOCK_PACKETS
 
     def _valid_run(self, p: int, limit: int, partial: bool = False) -> int | _NeedData:
         """How many consistent packets follow from ``p`` (up to ``limit``), or NEED_DATA when the
@@ -376,11 +500,10 @@ class StreamDecoder:
         ``partial`` or at end of stream: then the count so far)."""
         buf = self._buf
         n = len(buf)
-        src = self.detected
+        src = self.source
         team = -1
         channel = -1
-        types: set[int] = set()
-        last_pn = -1
+        first_type = -1
         for i in range(limit):
             q = p + i * PACKET_SIZE
             if q + PACKET_SIZE > n:
@@ -399,117 +522,198 @@ class StreamDecoder:
                 team, channel = t, c
             elif t != team or c != channel:
                 return i
-            pn = buf[q + PACKET_NUMBER_OFFSET]
-            if last_pn >= 0 and not 0 < (pn - last_pn) & 0xFF <= MAX_PACKET_STEP:
-                return i
-            last_pn = pn
             ft = frame_type(buf, q)
             if src is SourceMode.RC and ft == TYPE_UNDEFINED:
                 return i
-            types.add(ft)
-            if src is SourceMode.OI and len(types) > 1:
-                return i
+            if src is SourceMode.OI:
+                if first_type < 0:
+                    first_type = ft if self._oi_type < 0 else self._oi_type
+                if ft != first_type:
+                    return i
         return limit
 
     def _team_at(self, q: int) -> int:
         return (self._buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | self._buf[q + CTRL_B_OFFSET]
 
-    def _score(self, p: int, count: int) -> tuple[int, int, int, bool]:
-        """Longer valid run first; then packet numbers stepping by exactly 1; then, in an RC
-        stream, frame types that rotate; then a team that is not 4095, the value a phase made
-        of FF bytes reads."""
+    def _steps(self, p: int, count: int) -> tuple[int, int]:
+        """Packet-number steps over ``count`` packets from ``p``: how many are exactly 1, and
+        how many are 1 to ``MAX_PACKET_STEP``."""
         buf = self._buf
-        starts = range(p, p + count * PACKET_SIZE, PACKET_SIZE)
-        ones = sum(
-            1 for q in starts[1:]
-            if (buf[q + PACKET_NUMBER_OFFSET] - buf[q - PACKET_SIZE + PACKET_NUMBER_OFFSET])
-            & 0xFF == 1
-        )
-        kinds = len({frame_type(buf, q) for q in starts}) if self.detected is SourceMode.RC else 0
-        return count, ones, kinds, self._team_at(p) != 0xFFF
+        ones = small = 0
+        q = p + PACKET_NUMBER_OFFSET
+        for _ in range(count - 1):
+            step = (buf[q + PACKET_SIZE] - buf[q]) & 0xFF
+            if step == 1:
+                ones += 1
+            if 0 < step <= MAX_PACKET_STEP:
+                small += 1
+            q += PACKET_SIZE
+        return ones, small
 
-    def _resolve(self, p: int) -> tuple[int, int] | _NeedData:
-        """``p`` starts a valid chain; pick between it and any rival phase that starts within
-        the next two packets (the first true packet after ``p`` may be the damaged one)."""
+    def _familiar(self, p: int) -> bool:
+        team = self._team_at(p)
+        channel = self._buf[p + CTRL_C_OFFSET] & 0x3F
+        return (team == self.team and channel == self._channel
+                and not (team == FF_TEAM and channel == FF_CHANNEL))
+
+    def _proof(self, p: int) -> int | _NeedData:
+        """The length of the chain that proves ``p`` (0: it does not), per the sync rule."""
+        if p + HEADER > len(self._buf):
+            return 0 if self._eof else NEED_DATA
+        team = self._team_at(p)
+        suspect = team == FF_TEAM and self._buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL
+        if self._familiar(p):
+            count = self._valid_run(p, LOCK_PACKETS)
+            if count is NEED_DATA:
+                return NEED_DATA
+            return LOCK_PACKETS if count == LOCK_PACKETS else 0
+        if suspect or (self.team is not None and team != self.team):
+            count = self._valid_run(p, RESOLVE_PACKETS)
+            if count is NEED_DATA:
+                return NEED_DATA
+            if count == RESOLVE_PACKETS and self._steps(p, count)[1] >= RESOLVE_PACKETS - 2:
+                return RESOLVE_PACKETS
+            if suspect or count < RESOLVE_PACKETS:
+                return 0
+        else:
+            count = self._valid_run(p, LOCK_PACKETS)
+            if count is NEED_DATA:
+                return NEED_DATA
+            if count < LOCK_PACKETS:
+                return 0
+            if self._steps(p, count)[1] == LOCK_PACKETS - 1:
+                return LOCK_PACKETS
+        count = self._valid_run(p, LONG_PACKETS)
+        if count is NEED_DATA:
+            return NEED_DATA
+        if count < LONG_PACKETS:
+            return 0
+        if self.team is not None and team != self.team and self._familiar_within(p):
+            return 0  # a phase made of data bytes inside the proven team's packets
+        return LONG_PACKETS
+
+    def _familiar_within(self, p: int) -> bool:
+        """Whether a chain of the proven team and channel starts inside the ``LONG_PACKETS``
+        that follow ``p``."""
         buf = self._buf
-        rivals = []
+        end = p + LONG_PACKETS * PACKET_SIZE
+        q = buf.find(SYNC, p + 1, end)
+        while 0 <= q < end:
+            if q + HEADER <= len(buf) and self._familiar(q):
+                count = self._valid_run(q, LOCK_PACKETS, partial=True)
+                if count == LOCK_PACKETS:
+                    return True
+            q = buf.find(SYNC, q + 1, end)
+        return False
+
+    def _score(self, p: int, count: int) -> Score:
+        """The proven team and channel first; then packet numbers stepping by exactly 1; then
+        the longer valid run; then, in an RC stream, frame types that rotate; then a team that
+        is not the FF phase's."""
+        buf = self._buf
+        kinds = 0
+        if self.detected is SourceMode.RC:
+            kinds = len({frame_type(buf, p + i * PACKET_SIZE) for i in range(count)})
+        suspect = (self._team_at(p) == FF_TEAM
+                   and buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL)
+        return self._familiar(p), self._steps(p, count)[0], count, kinds, not suspect
+
+    def _resolve(self, p: int, need: int) -> tuple[int, int] | _NeedData | str:
+        """``p`` is proven; pick between it and any rival phase that starts within the next two
+        packets (the first true packet after ``p`` may be the damaged one). Returns the winner
+        and its run, NEED_DATA, or ``_TIE`` when the rivals stayed equal to the end."""
+        buf = self._buf
+        cands = [p]
         end = p + RIVAL_WINDOW
         q = buf.find(SYNC, p + 1, end + 1)
         while 0 <= q < end:
-            if (q - p) % PACKET_SIZE == 0:  # p's own next packet, not a rival phase
-                q = buf.find(SYNC, q + 1, end + 1)
-                continue
-            chain = self._is_chain(q)
-            if chain is NEED_DATA:
-                return NEED_DATA
-            if chain:
-                rivals.append(q)
+            if (q - p) % PACKET_SIZE:  # not p's own next packet
+                count = self._valid_run(q, LOCK_PACKETS)
+                if count is NEED_DATA:
+                    return NEED_DATA
+                if count == LOCK_PACKETS:
+                    cands.append(q)
             q = buf.find(SYNC, q + 1, end + 1)
-        if not rivals:
-            return p, LOCK_PACKETS
-        finished: list[tuple[tuple[int, int, int, bool], int]] = []
-        still_open: list[tuple[int, int]] = []
-        for cand in [p, *rivals]:
-            count = self._valid_run(cand, RESOLVE_PACKETS)
+        if len(cands) == 1:
+            return p, need
+        best = self._compare(cands, max(RESOLVE_PACKETS, need))
+        if best is _TIE:
+            self.phase_undecided = True
+            best = self._compare(cands, MAX_RIVAL_PACKETS)
+            if best is _TIE:
+                self.stats.phases_undecided += 1
+                return _TIE
+        if best is not NEED_DATA:
+            self.phase_undecided = False
+        return best
+
+    def _compare(self, cands: list[int], limit: int) -> tuple[int, int] | _NeedData | str:
+        if self._eof:
+            # Compare over the packets every candidate has, so the end of the input does not
+            # make the earliest phase look the longest.
+            limit = min(limit, (len(self._buf) - cands[-1]) // PACKET_SIZE)
+        finished: list[tuple[Score, int]] = []
+        still_open: list[tuple[Score, int]] = []
+        for cand in cands:
+            count = self._valid_run(cand, limit)
             if count is NEED_DATA:
-                still_open.append((self._valid_run(cand, RESOLVE_PACKETS, partial=True), cand))
+                partial = self._valid_run(cand, limit, partial=True)
+                assert isinstance(partial, int)
+                still_open.append((self._score(cand, partial), cand))
             else:
                 finished.append((self._score(cand, count), cand))
         if still_open:
-            # Decide early when one run is still going and already outlasts every other.
-            best_done = max((score[0] for score, _ in finished), default=0)
-            if len(still_open) == 1 and still_open[0][0] > best_done:
-                count, start = still_open[0]
-                return start, count
+            # Decide early when one run is still going and already beats every other.
+            if len(still_open) == 1 and all(still_open[0][0] > f[0] for f in finished):
+                score, start = still_open[0]
+                return start, score[2]
             return NEED_DATA
-        (count, *_), start = max(finished, key=lambda f: (f[0], -f[1]))
-        return start, count
+        finished.sort(key=lambda f: f[0], reverse=True)
+        if finished[0][0] == finished[1][0]:
+            return _TIE
+        score, start = finished[0]
+        return start, score[2]
 
     def _lock(self, start: int, count: int, events: list) -> None:
         buf = self._buf
-        team = (buf[start + CTRL_A_OFFSET] & 0x0F) << 8 | buf[start + CTRL_B_OFFSET]
+        team = self._team_at(start)
         if self.team is not None and team != self.team:
             self.stats.team_changes += 1
             events.append(TeamChanged(self.team, team))
         self.team = team
         self._channel = buf[start + CTRL_C_OFFSET] & 0x3F
         self.stats.locks += 1
+        self.phase_undecided = False
         events.append(SyncAcquired(team, count))
-        if self.detected is SourceMode.OI and self._oi_type < 0:
+        if self.source is SourceMode.OI and self._oi_type < 0:
             self._oi_type = frame_type(buf, start)
+        if self.source is SourceMode.AUTO:
+            self._proving = True  # the jumper may have moved while the lock was lost
         self._locked = True
         self._backfill(start, team, events)
         for i in range(count):
             q = start + i * PACKET_SIZE
             self._accept(q, events, self._time_at(q + PACKET_SIZE))
-        self._last_pn = buf[self._last_start + PACKET_NUMBER_OFFSET]
 
     def _backfill(self, start: int, team: int, events: list) -> None:
         """Recover packets stranded between the lost lock and the new one (each too close to
-        damage on both sides to form a chain of its own). A stranded packet must carry the
-        marker and the same team, and a packet number between the two locks' numbers."""
-        if self._prev_team != team:
+        damage on both sides to form a chain of its own): whole packets with the marker and the
+        same team and channel. Not for the FF phase's team, which noise can forge."""
+        if (self._prev_team not in (None, team)
+                or (team == FF_TEAM and self._channel == FF_CHANNEL)):
             return
         buf = self._buf
-        lo_pn = self._last_pn
-        hi_pn = buf[start + PACKET_NUMBER_OFFSET]
-        span = (hi_pn - lo_pn) & 0xFF
-        if not 1 < span <= 2 * MAX_PACKET_STEP:
-            return
-        q = buf.find(SYNC, max(self._last_start + 1, 0), start - PACKET_SIZE + 2)
+        limit = start - PACKET_SIZE + 2
+        q = buf.find(SYNC, max(self._last_start + 1, 0), limit)
         while 0 <= q <= start - PACKET_SIZE:
-            step = (buf[q + PACKET_NUMBER_OFFSET] - lo_pn) & 0xFF
             ft = frame_type(buf, q)
-            if (self._team_at(q) == team and 0 < step < span
-                    and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel
-                    and not (self.detected is SourceMode.RC and ft == TYPE_UNDEFINED)
-                    and (self._oi_type < 0 or ft == self._oi_type)):
+            if (self._team_at(q) == team and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel
+                    and not (self.source is SourceMode.RC and ft == TYPE_UNDEFINED)
+                    and not (self.source is SourceMode.OI and ft != self._oi_type)):
                 self._accept(q, events, self._time_at(q + PACKET_SIZE))
-                lo_pn = buf[q + PACKET_NUMBER_OFFSET]
-                span -= step
-                q = buf.find(SYNC, q + PACKET_SIZE, start - PACKET_SIZE + 2)
+                q = buf.find(SYNC, q + PACKET_SIZE, limit)
             else:
-                q = buf.find(SYNC, q + 1, start - PACKET_SIZE + 2)
+                q = buf.find(SYNC, q + 1, limit)
 
     # -- accepting packets --------------------------------------------------------------------
 
@@ -522,12 +726,54 @@ class StreamDecoder:
         self._last_start = q
         self._pos = q + PACKET_SIZE
         raw = bytes(self._buf[q:q + PACKET_SIZE])
+        offset = self._base + q
+        if self.confirm:
+            if offset < self._confirmed_end:
+                # It starts inside a packet whose boundary a marker confirmed: it is the one
+                # that lost a byte (and borrowed the other's last).
+                self.stats.bytes_discarded += PACKET_SIZE
+                events.append(BytesDiscarded(PACKET_SIZE))
+                return
+            pending = self._pending
+            if pending is not None:
+                # A packet that starts inside the waiting one shows it lost a byte.
+                self._settle(offset < pending[2] + PACKET_SIZE, events)
+            self._pending = (raw, rx_time_ns, offset)
+        else:
+            self._admit(raw, rx_time_ns, offset, events)
+
+    def _settle(self, drop: bool, events: list) -> None:
+        pending = self._pending
+        assert pending is not None
+        self._pending = None
+        if drop:
+            self.stats.bytes_discarded += PACKET_SIZE
+            events.append(BytesDiscarded(PACKET_SIZE))
+        else:
+            self._confirmed_end = pending[2] + PACKET_SIZE
+            self._admit(*pending, events)
+
+    def _admit(self, raw: bytes, rx_time_ns: int, offset: int, events: list) -> None:
+        """A packet whose boundary stands: number it, then hold it or emit it."""
         seq = self.next_seq
         self.next_seq = seq + 1
-        if self.detected is None:
-            self._hold(seq, raw, rx_time_ns, events)
-        else:
-            self._emit(seq, raw, rx_time_ns, events)
+        if self.source is SourceMode.AUTO:
+            ft = frame_type(raw)
+            if not self._proving:
+                prev = self._prev_ft
+                if self.detected is SourceMode.OI:
+                    brk = ft != self._oi_type
+                else:
+                    s = self._succ[prev]
+                    brk = s != ft and (s >= 0 or ft == prev)
+                    if not brk:
+                        self._succ[prev] = ft
+                        self._prev_ft = ft
+                self._proving = brk
+            if self._proving:
+                self._hold(seq, raw, rx_time_ns, offset, events)
+                return
+        self._emit(seq, raw, rx_time_ns, events)
 
     def _emit(self, seq: int, raw: bytes, rx_time_ns: int, events: list) -> None:
         frame = decode_packet(raw, self.detected is SourceMode.OI, seq, rx_time_ns,
@@ -540,22 +786,44 @@ class StreamDecoder:
             self.stats.packets[frame.FRAME] += 1
             events.append(frame)
 
-    def _hold(self, seq: int, raw: bytes, rx_time_ns: int, events: list) -> None:
-        self._held.append((seq, raw, rx_time_ns))
-        types = {frame_type(r) for _, r, _ in self._held}
-        if len(types) > 1:
+    def _hold(self, seq: int, raw: bytes, rx_time_ns: int, offset: int, events: list) -> None:
+        held = self._held
+        held.append((seq, raw, rx_time_ns, offset))
+        n = len(held)
+        types = [frame_type(h[1]) for h in held[-DETECT_PACKETS:]]
+        if n >= 3 and types[-3] != types[-2] != types[-1]:
             self._decide(SourceMode.RC, events)
-        elif len(self._held) >= DETECT_PACKETS:
+        elif (self.detected is SourceMode.OI and n >= LOCK_PACKETS
+              and types[-LOCK_PACKETS:].count(self._oi_type) == LOCK_PACKETS):
             self._decide(SourceMode.OI, events)
+        elif n >= DETECT_PACKETS and types.count(types[-1]) == DETECT_PACKETS:
+            self._decide(SourceMode.OI, events)
+        elif n >= MAX_HOLD:
+            self._decide(SourceMode.RC, events)
 
     def _decide(self, source: SourceMode, events: list) -> None:
-        self.detected = source
-        if source is SourceMode.OI:
-            self._oi_type = frame_type(self._held[0][1])
-        events.append(SourceDetected(source))
+        old = self.detected
         held, self._held = self._held, []
-        for item in held:
-            self._emit(*item, events)
+        types = [frame_type(h[1]) for h in held]
+        self.detected = source
+        self._proving = False
+        if source is SourceMode.OI:
+            self._oi_type = types[-1]
+            self._prev_ft = types[-1]
+        else:
+            self._succ = [-1, -1, -1, -1]
+            for a, b in pairwise(types):
+                if a != b:
+                    self._succ[a] = b
+            self._prev_ft = types[-1]
+        if old is None:
+            events.append(SourceDetected(source))
+        elif old is not source:
+            self.stats.mode_changes += 1
+            self.mode_changed_at = held[0][3]
+            events.append(SourceChanged(old, source, held[0][3]))
+        for seq, raw, t, _ in held:
+            self._emit(seq, raw, t, events)
 
     # -- bookkeeping --------------------------------------------------------------------------
 
@@ -581,6 +849,9 @@ class StreamDecoder:
         keep = floor if self._locked else max(min(floor, self._pos), self._pos - BACKFILL_BYTES)
         if keep <= 0:
             return
+        pending = self._pending
+        if pending is not None and self._base + keep >= pending[2] + PACKET_SIZE:
+            self._settle(False, events)  # no packet can start inside it any more
         self._discard_to(keep, events)
         del self._buf[:keep]
         self._base += keep

@@ -101,7 +101,7 @@ def _outputs(items: list) -> list[dict[str, Any]]:
 @pytest.mark.parametrize("case", vector_params("stream"))
 def test_stream_vector(case: dict[str, Any]) -> None:
     chunks = [bytes.fromhex(c) for c in case["chunks"]]
-    d = StreamDecoder(source=case["source"])
+    d = StreamDecoder(source=case["source"], confirm=case.get("confirm", False))
     items: list = []
     for c in chunks:
         items += d.receive_data(c)
@@ -113,7 +113,8 @@ def test_stream_vector(case: dict[str, Any]) -> None:
     s = d.stats
     assert {"bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
             "bytes_shared": s.bytes_shared, "packets": s.packets, "resyncs": s.resyncs,
-            "team_changes": s.team_changes} == case["stats"]
+            "team_changes": s.team_changes, "mode_changes": s.mode_changes,
+            "phases_undecided": s.phases_undecided} == case["stats"]
     assert (d.detected or "") == case["detected"]
 
 
@@ -121,7 +122,7 @@ def test_stream_vector(case: dict[str, Any]) -> None:
 def test_stream_vector_at_every_chunk_size(case: dict[str, Any]) -> None:
     data = b"".join(bytes.fromhex(c) for c in case["chunks"])
     for size in chunk_sizes(data):
-        d = StreamDecoder(source=case["source"])
+        d = StreamDecoder(source=case["source"], confirm=case.get("confirm", False))
         items = feed(d, data, max(size, 1)) + d.end_of_stream()
         assert _outputs(items) == case["frames"], f"chunk size {size}"
 

@@ -190,20 +190,22 @@ def _event_names(items: list) -> list[str]:
 
 
 def stream_case(name: str, chunks: list[bytes], source: str = "auto",
-                note: str = "") -> dict[str, Any]:
-    d = StreamDecoder(source=source)
+                note: str = "", confirm: bool = False) -> dict[str, Any]:
+    d = StreamDecoder(source=source, confirm=confirm)
     items: list = []
     for c in chunks:
         items += d.receive_data(c)
     items += d.end_of_stream()
     s = d.stats
     return {
-        "name": name, "note": note, "source": source, "chunks": [c.hex() for c in chunks],
+        "name": name, "note": note, "source": source, "confirm": confirm,
+        "chunks": [c.hex() for c in chunks],
         "frames": _outputs(items),
         "events": _event_names(items),
         "stats": {"bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
                   "bytes_shared": s.bytes_shared, "packets": dict(s.packets),
-                  "resyncs": s.resyncs, "team_changes": s.team_changes},
+                  "resyncs": s.resyncs, "team_changes": s.team_changes,
+                  "mode_changes": s.mode_changes, "phases_undecided": s.phases_undecided},
         "detected": d.detected or "",
     }
 
@@ -248,6 +250,36 @@ def streams() -> None:
     noisy = b"".join(inj.apply(rc.packet(i)) for i in range(60))
     cases.append(stream_case("noisy-60", [noisy[i:i + 50] for i in range(0, len(noisy), 50)],
                              note="simulator faults, seed 7"))
+    def sim_stream(count: int, **kw: Any) -> bytes:
+        return Simulator(**kw).stream(count)
+
+    cases += [
+        stream_case("packet-number-constant", [sim_stream(24, packet_numbers="constant")],
+                    note="no counting: locks on the long chain (16 packets)"),
+        stream_case("packet-number-decrements", [sim_stream(24, packet_numbers="decrement")]),
+        stream_case("packet-number-shared-by-triplet",
+                    [sim_stream(24, packet_numbers="shared-by-triplet")]),
+        stream_case("packet-number-random", [sim_stream(24, packet_numbers="random")]),
+        stream_case("oi-unplugged-packet-number-constant",
+                    [sim_stream(140, source="oi", packet_numbers="constant")],
+                    note="rival phases in the unplugged ports' FF bytes, decided by the data"),
+        stream_case("jumper-rc-oi-rc",
+                    [sim_stream(90, jumper=((30, "oi"), (60, "rc")))],
+                    note="the layout follows the jumper both ways; nothing under the wrong kind"),
+        stream_case("team-4095-channel-63", [sim_stream(24, team=4095, channel=63)],
+                    note="the FF phase's numbers: legal, proven by counting"),
+        stream_case("legacy-only-rc", [sim_stream(12, order=("legacy",))], "rc",
+                    note="RC firmware before 2004: Legacy frames alone"),
+        stream_case("order-status-legacy-extended",
+                    [sim_stream(24, order=("status", "legacy", "extended"))]),
+        stream_case("confirm-dropped-byte",
+                    [b"".join(r[:6]) + r[6][:10] + r[6][11:] + b"".join(r[7:])], confirm=True,
+                    note="the packet that lost a byte is dropped, not emitted shifted"),
+        stream_case("confirm-noisy-60", [noisy[i:i + 50] for i in range(0, len(noisy), 50)],
+                    confirm=True, note="simulator faults, seed 7, boundaries confirmed"),
+        stream_case("phase-undecided", [(b"\xff" * 25 + b"\x00") * 200],
+                    note="24 equally valid phases: none is published"),
+    ]
     write("stream", "chunked byte streams -> the frames (seq, kind, raw) a decoder must emit, "
           "the events (BytesDiscarded omitted) and final counters, after end_of_stream()", cases)
 

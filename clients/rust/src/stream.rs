@@ -1,7 +1,8 @@
 //! The streaming decoder: bytes in arbitrary pieces in, frames and events out, for captures
 //! and any tool that reads the Dashboard port itself. A line-for-line twin of the Python
-//! gateway's `gateway/decoder.py` (read its module docstring for the sync strategy); the
-//! `stream` vectors in `schemas/vectors` hold both to the same frames, events and counters.
+//! `ifi_client.protocol.stream` (read its module docstring for the sync rule and the mode
+//! rule); the `stream` vectors in `schemas/vectors` and the captures in `tests/captures` hold
+//! both to the same frames, events and counters.
 //!
 //! Sans-IO: no clock, no port. The caller passes each piece with the time it arrived.
 
@@ -13,10 +14,16 @@ use crate::messages::{Frame, FrameKind, DEFAULT_BATTERY_SCALE};
 
 const LOCK_PACKETS: usize = 3;
 const RESOLVE_PACKETS: usize = 8;
+const LONG_PACKETS: usize = 16;
+const MAX_RIVAL_PACKETS: usize = 96;
 const DETECT_PACKETS: usize = 6;
+const MAX_HOLD: usize = 24;
 const RIVAL_WINDOW: usize = 2 * PACKET_SIZE;
-const BACKFILL_BYTES: usize = 6 * PACKET_SIZE;
+const BACKFILL_BYTES: usize = LONG_PACKETS * PACKET_SIZE;
 const MAX_PACKET_STEP: u8 = 8;
+const HEADER: usize = CTRL_C_OFFSET + 1;
+const FF_TEAM: u16 = 0xFFF;
+const FF_CHANNEL: u8 = 0x3F;
 const TYPE_UNDEFINED: u8 = 0b10;
 const P: usize = PACKET_SIZE;
 
@@ -49,6 +56,17 @@ pub enum Event {
         new: u16,
     },
     SourceDetected(Source),
+    /// The layout changed mid-stream (the jumper moved) at stream byte `offset`.
+    SourceChanged {
+        old: Source,
+        new: Source,
+        offset: u64,
+    },
+    /// Equally valid phases that nothing told apart: none of them is published.
+    PhaseUndecided {
+        offset: u64,
+        rivals: usize,
+    },
 }
 
 impl Event {
@@ -62,6 +80,8 @@ impl Event {
             Event::SyncLost(_) => "SyncLost",
             Event::TeamChanged { .. } => "TeamChanged",
             Event::SourceDetected(_) => "SourceDetected",
+            Event::SourceChanged { .. } => "SourceChanged",
+            Event::PhaseUndecided { .. } => "PhaseUndecided",
         }
     }
 }
@@ -81,6 +101,8 @@ pub struct Stats {
     pub resyncs: u64,
     pub candidates_rejected: u64,
     pub team_changes: u64,
+    pub mode_changes: u64,
+    pub phases_undecided: u64,
 }
 
 impl Stats {
@@ -89,25 +111,44 @@ impl Stats {
     }
 }
 
+type Held = (u64, Vec<u8>, u64, u64); // (seq, raw, rx time, stream offset)
+type Score = (bool, usize, usize, usize, bool);
+
+enum Resolved {
+    Need,
+    Tie,
+    Win(usize, usize),
+}
+
 /// The streaming decoder. See the module docs.
 pub struct StreamDecoder {
     pub stats: Stats,
     pub next_seq: u64,
+    mode: Mode,
+    confirm: bool,
     detected: Option<Source>,
     battery_scale: f64,
     team: Option<u16>,
+    phase_undecided: bool,
+    mode_changed_at: Option<u64>,
     buf: Vec<u8>,
     base: u64,
     pos: usize,
     acct: usize,
     locked: bool,
     last_start: i64,
-    last_pn: u8,
     channel: u8,
     prev_team: Option<u16>,
     oi_type: Option<u8>,
-    held: Vec<(u64, Vec<u8>, u64)>,
+    proving: bool,
+    succ: [Option<u8>; 4],
+    prev_ft: Option<u8>,
+    held: Vec<Held>,
+    pending: Option<(Vec<u8>, u64, u64)>,
+    confirmed_end: u64,
     chunk_ends: Vec<(u64, u64)>,
+    undecided_reported: bool,
+    tied: usize,
     eof: bool,
 }
 
@@ -130,13 +171,13 @@ fn team_at(buf: &[u8], q: usize) -> u16 {
     u16::from(buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | u16::from(buf[q + CTRL_B_OFFSET])
 }
 
-type Score = (usize, usize, usize, bool);
-
 impl StreamDecoder {
     pub fn new(mode: Mode) -> Self {
         StreamDecoder {
             stats: Stats::default(),
             next_seq: 0,
+            mode,
+            confirm: false,
             detected: match mode {
                 Mode::Auto => None,
                 Mode::Rc => Some(Source::Rc),
@@ -144,24 +185,38 @@ impl StreamDecoder {
             },
             battery_scale: DEFAULT_BATTERY_SCALE,
             team: None,
+            phase_undecided: false,
+            mode_changed_at: None,
             buf: Vec::new(),
             base: 0,
             pos: 0,
             acct: 0,
             locked: false,
             last_start: -1,
-            last_pn: 0,
             channel: 0,
             prev_team: None,
             oi_type: None,
+            proving: mode == Mode::Auto,
+            succ: [None; 4],
+            prev_ft: None,
             held: Vec::new(),
+            pending: None,
+            confirmed_end: 0,
             chunk_ends: Vec::new(),
+            undecided_reported: false,
+            tied: 0,
             eof: false,
         }
     }
 
     pub fn with_battery_scale(mut self, volts_per_count: f64) -> Self {
         self.battery_scale = volts_per_count;
+        self
+    }
+
+    /// Emit a packet only once its boundary is confirmed (files; one packet of latency).
+    pub fn with_confirm(mut self, confirm: bool) -> Self {
+        self.confirm = confirm;
         self
     }
 
@@ -174,14 +229,29 @@ impl StreamDecoder {
         self.locked
     }
 
+    /// The decoder's team once a lock has proven one.
+    pub fn team(&self) -> Option<u16> {
+        self.team
+    }
+
+    /// Rival phases are being compared past the usual length, or stayed tied.
+    pub fn phase_undecided(&self) -> bool {
+        self.phase_undecided
+    }
+
+    /// Stream offset of the first packet of the last layout change.
+    pub fn mode_changed_at(&self) -> Option<u64> {
+        self.mode_changed_at
+    }
+
     /// Bytes received but not yet accounted as framed or discarded.
     pub fn pending(&self) -> usize {
         self.buf.len() - self.acct
     }
 
-    /// Accepted packets an `Auto` stream holds until the mode is detected.
+    /// Accepted packets not yet emitted (mode being proven, or boundary not yet confirmed).
     pub fn held(&self) -> usize {
-        self.held.len()
+        self.held.len() + usize::from(self.pending.is_some())
     }
 
     /// Feed bytes that arrived at `rx_time_ns`.
@@ -206,11 +276,16 @@ impl StreamDecoder {
         let t = self.chunk_ends.last().map_or(0, |c| c.1);
         self.process(&mut events, t);
         self.eof = false;
+        if self.pending.is_some() {
+            self.settle(false, &mut events);
+        }
         if !self.held.is_empty() {
             let first = type_bits(&self.held[0].1, 0);
             let constant = self.held.iter().all(|h| type_bits(&h.1, 0) == first);
             let mode = if constant && self.held.len() >= 3 {
                 Source::Oi
+            } else if constant && self.detected.is_some() {
+                self.detected.unwrap_or(Source::Rc)
             } else {
                 Source::Rc
             };
@@ -226,6 +301,9 @@ impl StreamDecoder {
         let mut events = Vec::new();
         if self.locked {
             self.lose_lock(&mut events, "reset");
+        }
+        if self.pending.is_some() {
+            self.settle(false, &mut events);
         }
         self.drop_buffer(&mut events);
         events
@@ -244,7 +322,11 @@ impl StreamDecoder {
     fn process(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
         loop {
             if self.locked {
-                self.run_locked(events, rx_time_ns);
+                if self.confirm {
+                    self.run_locked_confirmed(events, rx_time_ns);
+                } else {
+                    self.run_locked(events, rx_time_ns);
+                }
                 if self.locked {
                     return;
                 }
@@ -254,16 +336,28 @@ impl StreamDecoder {
         }
     }
 
-    fn run_locked(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
-        let n = self.buf.len();
-        let team = self.team.unwrap_or(0);
-        let mut q = (self.last_start + P as i64) as usize;
-        let start = q;
-        let earlier_end = if self.chunk_ends.len() > 1 {
+    fn earlier_end(&self) -> i64 {
+        if self.chunk_ends.len() > 1 {
             (self.chunk_ends[self.chunk_ends.len() - 2].0 - self.base) as i64
         } else {
             -1
-        };
+        }
+    }
+
+    fn fixed_oi(&self) -> Option<u8> {
+        if self.mode == Mode::Oi {
+            self.oi_type
+        } else {
+            None
+        }
+    }
+
+    fn run_locked(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
+        let n = self.buf.len();
+        let team = self.team.unwrap_or(0);
+        let fixed_oi = self.fixed_oi();
+        let mut q = (self.last_start + P as i64) as usize;
+        let earlier_end = self.earlier_end();
         let mut reason = "";
         while q + P <= n {
             let b = &self.buf;
@@ -273,14 +367,9 @@ impl StreamDecoder {
                 reason = "team";
             } else if b[q + CTRL_C_OFFSET] & 0x3F != self.channel {
                 reason = "channel";
-            } else if !(1..=MAX_PACKET_STEP)
-                .contains(&b[q + PACKET_NUMBER_OFFSET].wrapping_sub(self.last_pn))
-            {
-                reason = "packet number";
-            } else if self.oi_type.is_some_and(|t| type_bits(b, q) != t) {
+            } else if fixed_oi.is_some_and(|t| type_bits(b, q) != t) {
                 reason = "frame type";
             } else {
-                self.last_pn = b[q + PACKET_NUMBER_OFFSET];
                 let t = if (q + P) as i64 > earlier_end {
                     rx_time_ns
                 } else {
@@ -293,13 +382,56 @@ impl StreamDecoder {
             }
             break;
         }
-        if q != start {
-            self.acct = q;
-            self.pos = q;
-        }
         let b = &self.buf;
         if reason.is_empty() && q + 2 <= n && (b[q] != 0xFF || b[q + 1] != 0xFF) {
             reason = "sync marker";
+        }
+        if !reason.is_empty() {
+            self.lose_lock(events, reason);
+        }
+    }
+
+    fn run_locked_confirmed(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
+        let n = self.buf.len();
+        let team = self.team.unwrap_or(0);
+        let fixed_oi = self.fixed_oi();
+        let earlier_end = self.earlier_end();
+        let mut q = (self.last_start + P as i64) as usize;
+        let mut reason = "";
+        while q + 2 <= n {
+            if self.buf[q] != 0xFF || self.buf[q + 1] != 0xFF {
+                reason = "sync marker";
+                break;
+            }
+            if q + HEADER > n {
+                break;
+            }
+            let team_ok = team_at(&self.buf, q) == team;
+            if !team_ok || self.buf[q + CTRL_C_OFFSET] & 0x3F != self.channel {
+                // The marker is where it was due: the waiting packet is whole.
+                reason = if team_ok { "channel" } else { "team" };
+                if self.pending.is_some() {
+                    self.settle(false, events);
+                }
+                break;
+            }
+            if self.pending.is_some() {
+                self.settle(false, events);
+            }
+            if q + P > n {
+                break;
+            }
+            if fixed_oi.is_some_and(|t| type_bits(&self.buf, q) != t) {
+                reason = "frame type";
+                break;
+            }
+            let t = if (q + P) as i64 > earlier_end {
+                rx_time_ns
+            } else {
+                self.time_at(q + P)
+            };
+            self.accept(q, events, t);
+            q += P;
         }
         if !reason.is_empty() {
             self.lose_lock(events, reason);
@@ -315,6 +447,11 @@ impl StreamDecoder {
         self.pos = (self.last_start + 1).max(0) as usize;
     }
 
+    fn reject(&mut self, p: usize) {
+        self.stats.candidates_rejected += 1;
+        self.pos = p + 1;
+    }
+
     fn hunt(&mut self, events: &mut Vec<Event>) -> bool {
         loop {
             let Some(p) = find_sync(&self.buf, self.pos, self.buf.len()) else {
@@ -322,30 +459,38 @@ impl StreamDecoder {
                 return false;
             };
             self.pos = p;
-            match self.valid_run(p, LOCK_PACKETS, false) {
+            let need = match self.proof(p) {
                 None => return false,
-                Some(c) if c < LOCK_PACKETS => {
-                    self.stats.candidates_rejected += 1;
-                    self.pos = p + 1;
+                Some(0) => {
+                    self.reject(p);
                     continue;
                 }
-                Some(_) => {}
-            }
-            let Some((start, mut count)) = self.resolve(p) else {
-                return false;
+                Some(c) => c,
             };
-            let team = team_at(&self.buf, start);
-            if team == 0xFFF || self.team.is_some_and(|t| t != team) {
-                // Another robot, or a phase made of data bytes: demand the longer proof.
-                let Some(c) = self.valid_run(start, RESOLVE_PACKETS, false) else {
-                    return false;
-                };
-                count = c;
-                let s = self.score(start, count);
-                if (s.0, s.1) < (RESOLVE_PACKETS, RESOLVE_PACKETS - 2) {
-                    self.stats.candidates_rejected += 1;
-                    self.pos = p + 1;
+            let (start, count) = match self.resolve(p, need) {
+                Resolved::Need => return false,
+                Resolved::Tie => {
+                    if !self.undecided_reported {
+                        self.undecided_reported = true;
+                        self.stats.phases_undecided += 1;
+                        events.push(Event::PhaseUndecided {
+                            offset: self.base + p as u64,
+                            rivals: self.tied,
+                        });
+                    }
+                    self.reject(p);
                     continue;
+                }
+                Resolved::Win(s, c) => (s, c),
+            };
+            if start != p {
+                match self.proof(start) {
+                    None => return false,
+                    Some(0) => {
+                        self.reject(p);
+                        continue;
+                    }
+                    Some(_) => {}
                 }
             }
             self.lock(start, count, events);
@@ -361,7 +506,6 @@ impl StreamDecoder {
         let mut team: Option<u16> = None;
         let mut channel = 0u8;
         let mut first_type: Option<u8> = None;
-        let mut last_pn: Option<u8> = None;
         for i in 0..limit {
             let q = p + i * P;
             if q + P > n {
@@ -386,86 +530,197 @@ impl StreamDecoder {
                 Some(t0) if t != t0 || c != channel => return Some(i),
                 _ => {}
             }
-            let pn = b[q + PACKET_NUMBER_OFFSET];
-            if last_pn.is_some_and(|l| !(1..=MAX_PACKET_STEP).contains(&pn.wrapping_sub(l))) {
-                return Some(i);
-            }
-            last_pn = Some(pn);
             let ft = type_bits(b, q);
-            if self.detected == Some(Source::Rc) && ft == TYPE_UNDEFINED {
+            if self.mode == Mode::Rc && ft == TYPE_UNDEFINED {
                 return Some(i);
             }
-            if self.detected == Some(Source::Oi) && first_type.is_some_and(|f| f != ft) {
-                return Some(i);
+            if self.mode == Mode::Oi {
+                let want = *first_type.get_or_insert(self.oi_type.unwrap_or(ft));
+                if ft != want {
+                    return Some(i);
+                }
             }
-            first_type.get_or_insert(ft);
         }
         Some(limit)
     }
 
+    /// Packet-number steps over `count` packets: exactly 1, and 1 to MAX_PACKET_STEP.
+    fn steps(&self, p: usize, count: usize) -> (usize, usize) {
+        let b = &self.buf;
+        let mut ones = 0;
+        let mut small = 0;
+        for i in 1..count {
+            let q = p + i * P + PACKET_NUMBER_OFFSET;
+            let step = b[q].wrapping_sub(b[q - P]);
+            if step == 1 {
+                ones += 1;
+            }
+            if (1..=MAX_PACKET_STEP).contains(&step) {
+                small += 1;
+            }
+        }
+        (ones, small)
+    }
+
+    fn familiar(&self, p: usize) -> bool {
+        let team = team_at(&self.buf, p);
+        let channel = self.buf[p + CTRL_C_OFFSET] & 0x3F;
+        Some(team) == self.team
+            && channel == self.channel
+            && !(team == FF_TEAM && channel == FF_CHANNEL)
+    }
+
+    /// The chain that proves `p` (Some(0): it does not; None: need more bytes).
+    fn proof(&self, p: usize) -> Option<usize> {
+        if p + HEADER > self.buf.len() {
+            return if self.eof { Some(0) } else { None };
+        }
+        let team = team_at(&self.buf, p);
+        let suspect = team == FF_TEAM && self.buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL;
+        if self.familiar(p) {
+            let count = self.valid_run(p, LOCK_PACKETS, false)?;
+            return Some(if count == LOCK_PACKETS {
+                LOCK_PACKETS
+            } else {
+                0
+            });
+        }
+        if suspect || self.team.is_some_and(|t| t != team) {
+            let count = self.valid_run(p, RESOLVE_PACKETS, false)?;
+            if count == RESOLVE_PACKETS && self.steps(p, count).1 >= RESOLVE_PACKETS - 2 {
+                return Some(RESOLVE_PACKETS);
+            }
+            if suspect || count < RESOLVE_PACKETS {
+                return Some(0);
+            }
+        } else {
+            let count = self.valid_run(p, LOCK_PACKETS, false)?;
+            if count < LOCK_PACKETS {
+                return Some(0);
+            }
+            if self.steps(p, count).1 == LOCK_PACKETS - 1 {
+                return Some(LOCK_PACKETS);
+            }
+        }
+        let count = self.valid_run(p, LONG_PACKETS, false)?;
+        if count < LONG_PACKETS {
+            return Some(0);
+        }
+        if self.team.is_some_and(|t| t != team) && self.familiar_within(p) {
+            return Some(0);
+        }
+        Some(LONG_PACKETS)
+    }
+
+    /// Whether a chain of the proven team and channel starts inside the LONG_PACKETS after `p`.
+    fn familiar_within(&self, p: usize) -> bool {
+        let end = p + LONG_PACKETS * P;
+        let mut q = find_sync(&self.buf, p + 1, end);
+        while let Some(r) = q {
+            if r + HEADER <= self.buf.len()
+                && self.familiar(r)
+                && self.valid_run(r, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
+            {
+                return true;
+            }
+            q = find_sync(&self.buf, r + 1, end);
+        }
+        false
+    }
+
     fn score(&self, p: usize, count: usize) -> Score {
         let b = &self.buf;
-        let starts: Vec<usize> = (0..count).map(|i| p + i * P).collect();
-        let ones = starts
-            .windows(2)
-            .filter(|w| {
-                b[w[1] + PACKET_NUMBER_OFFSET].wrapping_sub(b[w[0] + PACKET_NUMBER_OFFSET]) == 1
-            })
-            .count();
         let kinds = if self.detected == Some(Source::Rc) {
             let mut seen = [false; 4];
-            for &q in &starts {
-                seen[type_bits(b, q) as usize] = true;
+            for i in 0..count {
+                seen[type_bits(b, p + i * P) as usize] = true;
             }
             seen.iter().filter(|s| **s).count()
         } else {
             0
         };
-        (count, ones, kinds, team_at(b, p) != 0xFFF)
+        let suspect = team_at(b, p) == FF_TEAM && b[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL;
+        (
+            self.familiar(p),
+            self.steps(p, count).0,
+            count,
+            kinds,
+            !suspect,
+        )
     }
 
-    /// `p` starts a valid chain; pick between it and any rival phase within two packets.
-    fn resolve(&self, p: usize) -> Option<(usize, usize)> {
+    /// `p` is proven; pick between it and any rival phase within two packets.
+    fn resolve(&mut self, p: usize, need: usize) -> Resolved {
         let end = p + RIVAL_WINDOW;
-        let mut rivals = Vec::new();
+        let mut cands = vec![p];
         let mut q = find_sync(&self.buf, p + 1, end + 1);
         while let Some(r) = q.filter(|r| *r < end) {
             if (r - p) % P != 0 {
                 match self.valid_run(r, LOCK_PACKETS, false) {
-                    None => return None,
-                    Some(c) if c >= LOCK_PACKETS => rivals.push(r),
+                    None => return Resolved::Need,
+                    Some(c) if c == LOCK_PACKETS => cands.push(r),
                     Some(_) => {}
                 }
             }
             q = find_sync(&self.buf, r + 1, end + 1);
         }
-        if rivals.is_empty() {
-            return Some((p, LOCK_PACKETS));
+        if cands.len() == 1 {
+            return Resolved::Win(p, need);
+        }
+        let mut best = self.compare(&cands, RESOLVE_PACKETS.max(need));
+        if matches!(best, Resolved::Tie) {
+            self.phase_undecided = true;
+            best = self.compare(&cands, MAX_RIVAL_PACKETS);
+            if matches!(best, Resolved::Tie) {
+                self.tied = cands.len();
+                return Resolved::Tie;
+            }
+        }
+        if !matches!(best, Resolved::Need) {
+            self.phase_undecided = false;
+        }
+        best
+    }
+
+    fn compare(&self, cands: &[usize], limit: usize) -> Resolved {
+        let mut limit = limit;
+        if self.eof {
+            let last = *cands.last().unwrap_or(&0);
+            limit = limit.min(self.buf.len().saturating_sub(last) / P);
         }
         let mut finished: Vec<(Score, usize)> = Vec::new();
-        let mut still_open: Vec<(usize, usize)> = Vec::new();
-        for cand in std::iter::once(p).chain(rivals) {
-            match self.valid_run(cand, RESOLVE_PACKETS, false) {
-                None => still_open.push((self.valid_run(cand, RESOLVE_PACKETS, true)?, cand)),
+        let mut still_open: Vec<(Score, usize)> = Vec::new();
+        for &cand in cands {
+            match self.valid_run(cand, limit, false) {
+                None => {
+                    let partial = self.valid_run(cand, limit, true).unwrap_or(0);
+                    still_open.push((self.score(cand, partial), cand));
+                }
                 Some(count) => finished.push((self.score(cand, count), cand)),
             }
         }
         if !still_open.is_empty() {
-            let best_done = finished.iter().map(|f| f.0 .0).max().unwrap_or(0);
-            if still_open.len() == 1 && still_open[0].0 > best_done {
-                let (count, start) = still_open[0];
-                return Some((start, count));
+            if still_open.len() == 1 && finished.iter().all(|f| still_open[0].0 > f.0) {
+                let (score, start) = still_open[0];
+                return Resolved::Win(start, score.2);
             }
-            return None;
+            return Resolved::Need;
         }
-        // The best score; the earliest candidate among equals.
-        let mut best = finished[0];
-        for f in &finished[1..] {
-            if f.0 > best.0 {
-                best = *f;
+        // The best score, first among equals (a stable sort, as in Python).
+        let mut best = 0;
+        for i in 1..finished.len() {
+            if finished[i].0 > finished[best].0 {
+                best = i;
             }
         }
-        Some((best.1, best.0 .0))
+        if finished
+            .iter()
+            .enumerate()
+            .any(|(i, f)| i != best && f.0 == finished[best].0)
+        {
+            return Resolved::Tie;
+        }
+        Resolved::Win(finished[best].1, finished[best].0 .2)
     }
 
     fn lock(&mut self, start: usize, count: usize, events: &mut Vec<Event>) {
@@ -477,12 +732,17 @@ impl StreamDecoder {
         self.team = Some(team);
         self.channel = self.buf[start + CTRL_C_OFFSET] & 0x3F;
         self.stats.locks += 1;
+        self.phase_undecided = false;
+        self.undecided_reported = false;
         events.push(Event::SyncAcquired {
             team,
             packets: count,
         });
-        if self.detected == Some(Source::Oi) && self.oi_type.is_none() {
+        if self.mode == Mode::Oi && self.oi_type.is_none() {
             self.oi_type = Some(type_bits(&self.buf, start));
+        }
+        if self.mode == Mode::Auto {
+            self.proving = true;
         }
         self.locked = true;
         self.backfill(start, team, events);
@@ -491,37 +751,28 @@ impl StreamDecoder {
             let t = self.time_at(q + P);
             self.accept(q, events, t);
         }
-        self.last_pn = self.buf[self.last_start as usize + PACKET_NUMBER_OFFSET];
     }
 
     /// Recover packets stranded between the lost lock and the new one.
     fn backfill(&mut self, start: usize, team: u16, events: &mut Vec<Event>) {
-        if self.prev_team != Some(team) || start < P {
-            return;
-        }
-        let mut lo_pn = self.last_pn;
-        let hi_pn = self.buf[start + PACKET_NUMBER_OFFSET];
-        let mut span = hi_pn.wrapping_sub(lo_pn);
-        if !(2..=2 * MAX_PACKET_STEP).contains(&span) {
+        if self.prev_team.is_some_and(|t| t != team)
+            || (team == FF_TEAM && self.channel == FF_CHANNEL)
+            || start < P
+        {
             return;
         }
         let limit = start - P + 2;
         let mut q = find_sync(&self.buf, (self.last_start + 1).max(0) as usize, limit);
         while let Some(c) = q.filter(|c| *c + P <= start) {
             let b = &self.buf;
-            let step = b[c + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
             let ft = type_bits(b, c);
             if team_at(b, c) == team
-                && 0 < step
-                && step < span
                 && b[c + CTRL_C_OFFSET] & 0x3F == self.channel
-                && !(self.detected == Some(Source::Rc) && ft == TYPE_UNDEFINED)
-                && self.oi_type.is_none_or(|t| t == ft)
+                && !(self.mode == Mode::Rc && ft == TYPE_UNDEFINED)
+                && !(self.mode == Mode::Oi && Some(ft) != self.oi_type)
             {
                 let t = self.time_at(c + P);
                 self.accept(c, events, t);
-                lo_pn = self.buf[c + PACKET_NUMBER_OFFSET];
-                span -= step;
                 q = find_sync(&self.buf, c + P, limit);
             } else {
                 q = find_sync(&self.buf, c + 1, limit);
@@ -539,13 +790,64 @@ impl StreamDecoder {
         self.last_start = q as i64;
         self.pos = q + P;
         let raw = self.buf[q..q + P].to_vec();
+        let offset = self.base + q as u64;
+        if self.confirm {
+            if offset < self.confirmed_end {
+                // It starts inside a packet a marker confirmed: it is the one that lost a byte.
+                self.stats.bytes_discarded += P as u64;
+                events.push(Event::BytesDiscarded(P));
+                return;
+            }
+            if let Some(pending) = &self.pending {
+                let drop = offset < pending.2 + P as u64;
+                self.settle(drop, events);
+            }
+            self.pending = Some((raw, rx_time_ns, offset));
+        } else {
+            self.admit(raw, rx_time_ns, offset, events);
+        }
+    }
+
+    fn settle(&mut self, drop: bool, events: &mut Vec<Event>) {
+        let Some((raw, t, offset)) = self.pending.take() else {
+            return;
+        };
+        if drop {
+            self.stats.bytes_discarded += P as u64;
+            events.push(Event::BytesDiscarded(P));
+        } else {
+            self.confirmed_end = offset + P as u64;
+            self.admit(raw, t, offset, events);
+        }
+    }
+
+    /// A packet whose boundary stands: number it, then hold it or emit it.
+    fn admit(&mut self, raw: Vec<u8>, rx_time_ns: u64, offset: u64, events: &mut Vec<Event>) {
         let seq = self.next_seq;
         self.next_seq += 1;
-        if self.detected.is_none() {
-            self.hold(seq, raw, rx_time_ns, events);
-        } else {
-            self.emit(seq, raw, rx_time_ns, events);
+        if self.mode == Mode::Auto {
+            let ft = type_bits(&raw, 0);
+            if !self.proving {
+                let brk = if self.detected == Some(Source::Oi) {
+                    Some(ft) != self.oi_type
+                } else {
+                    let prev = self.prev_ft.unwrap_or(0);
+                    let s = self.succ[prev as usize];
+                    let brk = s != Some(ft) && (s.is_some() || Some(ft) == self.prev_ft);
+                    if !brk {
+                        self.succ[prev as usize] = Some(ft);
+                        self.prev_ft = Some(ft);
+                    }
+                    brk
+                };
+                self.proving = brk;
+            }
+            if self.proving {
+                self.hold((seq, raw, rx_time_ns, offset), events);
+                return;
+            }
         }
+        self.emit(seq, raw, rx_time_ns, events);
     }
 
     fn emit(&mut self, seq: u64, raw: Vec<u8>, rx_time_ns: u64, events: &mut Vec<Event>) {
@@ -577,23 +879,64 @@ impl StreamDecoder {
         }
     }
 
-    fn hold(&mut self, seq: u64, raw: Vec<u8>, rx_time_ns: u64, events: &mut Vec<Event>) {
-        self.held.push((seq, raw, rx_time_ns));
-        let first = type_bits(&self.held[0].1, 0);
-        if self.held.iter().any(|h| type_bits(&h.1, 0) != first) {
+    fn hold(&mut self, item: Held, events: &mut Vec<Event>) {
+        self.held.push(item);
+        let n = self.held.len();
+        let types: Vec<u8> = self.held[n.saturating_sub(DETECT_PACKETS)..]
+            .iter()
+            .map(|h| type_bits(&h.1, 0))
+            .collect();
+        let k = types.len();
+        let last = types[k - 1];
+        if n >= 3 && types[k - 3] != types[k - 2] && types[k - 2] != types[k - 1] {
             self.decide(Source::Rc, events);
-        } else if self.held.len() >= DETECT_PACKETS {
+        } else if self.detected == Some(Source::Oi)
+            && n >= LOCK_PACKETS
+            && types[k - LOCK_PACKETS..]
+                .iter()
+                .all(|t| Some(*t) == self.oi_type)
+        {
             self.decide(Source::Oi, events);
+        } else if n >= DETECT_PACKETS && types.iter().all(|t| *t == last) {
+            self.decide(Source::Oi, events);
+        } else if n >= MAX_HOLD {
+            self.decide(Source::Rc, events);
         }
     }
 
     fn decide(&mut self, source: Source, events: &mut Vec<Event>) {
+        let old = self.detected;
+        let held = std::mem::take(&mut self.held);
+        let types: Vec<u8> = held.iter().map(|h| type_bits(&h.1, 0)).collect();
+        let last = *types.last().unwrap_or(&0);
         self.detected = Some(source);
+        self.proving = false;
         if source == Source::Oi {
-            self.oi_type = Some(type_bits(&self.held[0].1, 0));
+            self.oi_type = Some(last);
+        } else {
+            self.succ = [None; 4];
+            for w in types.windows(2) {
+                if w[0] != w[1] {
+                    self.succ[w[0] as usize] = Some(w[1]);
+                }
+            }
         }
-        events.push(Event::SourceDetected(source));
-        for (seq, raw, t) in std::mem::take(&mut self.held) {
+        self.prev_ft = Some(last);
+        match old {
+            None => events.push(Event::SourceDetected(source)),
+            Some(o) if o != source => {
+                let offset = held.first().map_or(0, |h| h.3);
+                self.stats.mode_changes += 1;
+                self.mode_changed_at = Some(offset);
+                events.push(Event::SourceChanged {
+                    old: o,
+                    new: source,
+                    offset,
+                });
+            }
+            _ => {}
+        }
+        for (seq, raw, t, _) in held {
             self.emit(seq, raw, t, events);
         }
     }
@@ -628,6 +971,13 @@ impl StreamDecoder {
             return;
         }
         let keep = keep as usize;
+        if self
+            .pending
+            .as_ref()
+            .is_some_and(|p| self.base + keep as u64 >= p.2 + P as u64)
+        {
+            self.settle(false, events);
+        }
         self.discard_to(keep, events);
         self.buf.drain(..keep);
         self.base += keep as u64;

@@ -120,7 +120,8 @@ fn run_stream(case: &Value, chunks: &[Vec<u8>]) -> (Vec<Value>, Vec<String>, Str
         "oi" => Mode::Oi,
         _ => Mode::Auto,
     };
-    let mut d = StreamDecoder::new(mode);
+    let confirm = case["confirm"].as_bool().unwrap_or(false);
+    let mut d = StreamDecoder::new(mode).with_confirm(confirm);
     let mut events = Vec::new();
     for c in chunks {
         events.extend(d.receive_data(c, 0));
@@ -185,6 +186,11 @@ fn stream_vectors_through_the_rust_stream_decoder() {
             st["team_changes"].as_u64().unwrap(),
             "{name}: team changes"
         );
+        assert_eq!(
+            [s.mode_changes, s.phases_undecided],
+            [&st["mode_changes"], &st["phases_undecided"]].map(|v| v.as_u64().unwrap()),
+            "{name}: mode changes, phases undecided"
+        );
         let p = &st["packets"];
         assert_eq!(
             [s.oi, s.legacy, s.extended, s.status, s.undefined],
@@ -212,12 +218,13 @@ fn stream_vector_frames_decode_as_packets() {
     // Every frame a stream vector expects is a whole packet this decoder turns into the same
     // kind (undefined ones are refused).
     for case in cases("stream") {
-        let source = if case["detected"] == "oi" {
-            Source::Oi
-        } else {
-            Source::Rc
-        };
         for f in case["frames"].as_array().unwrap() {
+            // A stream whose jumper moved holds both layouts.
+            let source = if f["frame"] == "oi" {
+                Source::Oi
+            } else {
+                Source::Rc
+            };
             let raw = hex(&f["raw"]);
             let got = decode_packet(&raw, source, DecodeOptions::default());
             match f["frame"].as_str().unwrap() {

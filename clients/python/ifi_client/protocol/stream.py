@@ -238,6 +238,8 @@ class StreamDecoder:
         self._pending: tuple[bytes, int, int] | None = None  # confirm: (raw, time, offset)
         self._confirmed_end = 0  # confirm: stream offset of the end of the last emitted packet
         self._chunk_ends: list[tuple[int, int]] = []  # (stream offset of end, rx time)
+        self._undecided_reported = False  # one PhaseUndecided per episode
+        self._tied = 0
         self._eof = False
 
     # -- public -------------------------------------------------------------------------------
@@ -382,6 +384,7 @@ class StreamDecoder:
                 if slow:
                     # Holding: the mode is being proven (or re-proven: the layout broke).
                     self._prev_ft = prev
+                    self._acct = q  # the packets before it went out by the fast path
                     self._accept(q, events, t)
                     slow = self._proving
                     is_oi = self.detected is SourceMode.OI
@@ -479,6 +482,10 @@ class StreamDecoder:
             if best is NEED_DATA:
                 return False
             if best is _TIE:
+                if not self._undecided_reported:
+                    self._undecided_reported = True
+                    self.stats.phases_undecided += 1
+                    events.append(PhaseUndecided(self._base + p, self._tied))
                 self.stats.candidates_rejected += 1
                 self._pos = p + 1
                 continue
@@ -641,7 +648,7 @@ class StreamDecoder:
             self.phase_undecided = True
             best = self._compare(cands, MAX_RIVAL_PACKETS)
             if best is _TIE:
-                self.stats.phases_undecided += 1
+                self._tied = len(cands)
                 return _TIE
         if best is not NEED_DATA:
             self.phase_undecided = False
@@ -684,6 +691,7 @@ class StreamDecoder:
         self._channel = buf[start + CTRL_C_OFFSET] & 0x3F
         self.stats.locks += 1
         self.phase_undecided = False
+        self._undecided_reported = False
         events.append(SyncAcquired(team, count))
         if self.source is SourceMode.OI and self._oi_type < 0:
             self._oi_type = frame_type(buf, start)

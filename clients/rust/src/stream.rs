@@ -149,6 +149,7 @@ pub struct StreamDecoder {
     chunk_ends: Vec<(u64, u64)>,
     undecided_reported: bool,
     tied: usize,
+    tied_cands: Vec<usize>,
     eof: bool,
 }
 
@@ -205,6 +206,7 @@ impl StreamDecoder {
             chunk_ends: Vec::new(),
             undecided_reported: false,
             tied: 0,
+            tied_cands: Vec::new(),
             eof: false,
         }
     }
@@ -478,7 +480,9 @@ impl StreamDecoder {
                             rivals: self.tied,
                         });
                     }
-                    self.reject(p);
+                    // Drop the tied phases one packet at a time.
+                    self.stats.candidates_rejected += 1;
+                    self.pos = p + P;
                     continue;
                 }
                 Resolved::Win(s, c) => (s, c),
@@ -670,9 +674,10 @@ impl StreamDecoder {
         let mut best = self.compare(&cands, RESOLVE_PACKETS.max(need));
         if matches!(best, Resolved::Tie) {
             self.phase_undecided = true;
-            best = self.compare(&cands, MAX_RIVAL_PACKETS);
+            let tied = std::mem::take(&mut self.tied_cands);
+            best = self.compare(&tied, MAX_RIVAL_PACKETS);
             if matches!(best, Resolved::Tie) {
-                self.tied = cands.len();
+                self.tied = tied.len();
                 return Resolved::Tie;
             }
         }
@@ -682,7 +687,7 @@ impl StreamDecoder {
         best
     }
 
-    fn compare(&self, cands: &[usize], limit: usize) -> Resolved {
+    fn compare(&mut self, cands: &[usize], limit: usize) -> Resolved {
         let mut limit = limit;
         if self.eof {
             let last = *cands.last().unwrap_or(&0);
@@ -713,11 +718,15 @@ impl StreamDecoder {
                 best = i;
             }
         }
-        if finished
-            .iter()
-            .enumerate()
-            .any(|(i, f)| i != best && f.0 == finished[best].0)
-        {
+        let top = finished[best].0;
+        if finished.iter().filter(|f| f.0 == top).count() > 1 {
+            let mut tied: Vec<usize> = finished
+                .iter()
+                .filter(|f| f.0 == top)
+                .map(|f| f.1)
+                .collect();
+            tied.sort_unstable();
+            self.tied_cands = tied;
             return Resolved::Tie;
         }
         Resolved::Win(finished[best].1, finished[best].0 .2)

@@ -22,9 +22,10 @@ constant pair). The packet number is evidence only:
   ``LOCK_PACKETS`` is a rival. Rivals are ranked, over ``RESOLVE_PACKETS`` packets (at least the
   proof's length), by: the proven team and channel, packet numbers stepping by exactly 1, the
   longer consistent run, rotating frame types (RC), a team that is not the FF phase's. When the
-  best two are equal the comparison goes on for up to ``MAX_RIVAL_PACKETS``, deciding as soon as
-  the data tells them apart; if it never does, nothing is published from either, the candidate
-  is dropped and ``PhaseUndecided`` says so (once per episode).
+  best two are equal the comparison of the tied ones goes on for up to ``MAX_RIVAL_PACKETS``,
+  deciding as soon as the data tells them apart; if it never does, nothing is published from
+  any of them, hunting moves on by one packet and ``PhaseUndecided`` says so (once per
+  episode).
 * a rejected candidate is retried from its next byte, as rust-mavlink and gpsd do, so a real
   packet hidden behind a false marker is never lost. Hunting emits the whole proven chain at
   once, and backfills packets stranded between the lost lock and the new one (same team and
@@ -240,6 +241,7 @@ class StreamDecoder:
         self._chunk_ends: list[tuple[int, int]] = []  # (stream offset of end, rx time)
         self._undecided_reported = False  # one PhaseUndecided per episode
         self._tied = 0
+        self._tied_cands: list[int] = []
         self._eof = False
 
     # -- public -------------------------------------------------------------------------------
@@ -486,8 +488,10 @@ class StreamDecoder:
                     self._undecided_reported = True
                     self.stats.phases_undecided += 1
                     events.append(PhaseUndecided(self._base + p, self._tied))
+                # Drop the tied phases one packet at a time: a phase better than both would
+                # have been among the candidates.
                 self.stats.candidates_rejected += 1
-                self._pos = p + 1
+                self._pos = p + PACKET_SIZE
                 continue
             start, count = best
             if start != p:
@@ -646,9 +650,10 @@ class StreamDecoder:
         best = self._compare(cands, max(RESOLVE_PACKETS, need))
         if best is _TIE:
             self.phase_undecided = True
-            best = self._compare(cands, MAX_RIVAL_PACKETS)
+            tied = self._tied_cands
+            best = self._compare(tied, MAX_RIVAL_PACKETS)
             if best is _TIE:
-                self._tied = len(cands)
+                self._tied = len(tied)
                 return _TIE
         if best is not NEED_DATA:
             self.phase_undecided = False
@@ -677,6 +682,7 @@ class StreamDecoder:
             return NEED_DATA
         finished.sort(key=lambda f: f[0], reverse=True)
         if finished[0][0] == finished[1][0]:
+            self._tied_cands = sorted(c for score, c in finished if score == finished[0][0])
             return _TIE
         score, start = finished[0]
         return start, score[2]

@@ -8,6 +8,8 @@ import sys
 from collections.abc import Sequence
 
 from gateway import __version__
+from gateway.capture_cmd import add_capture_parser, cmd_capture
+from gateway.inspect import add_inspect_parser, cmd_inspect
 from gateway.serve import add_serve_parser, cmd_serve
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.recording import CaptureError
@@ -20,7 +22,7 @@ from ifi_client.tools.args import (
     int_range,
     positive_float,
 )
-from ifi_client.tools.decode import decode_file, summary, write_jsonl
+from ifi_client.tools.decode import add_confirm_argument, decode_file, summary, write_jsonl
 
 
 def _faults(text: str) -> Faults:
@@ -45,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    add_confirm_argument(p)
+    p.add_argument("--accept", action="store_true",
+                   help="write FILE.expected.jsonl beside a capture: its frames and final "
+                        "counters, the output tests/test_captures.py compares against")
 
     p = sub.add_parser("simulate", help="write a synthetic Dashboard-port stream")
     p.add_argument("--source", choices=("rc", "oi"), default="rc")
@@ -60,12 +66,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
 
     add_serve_parser(sub)
+    add_inspect_parser(sub)
+    add_capture_parser(sub)
     return parser
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
     if args.format == "jsonl":
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        if args.accept:
+            from gateway.capture_cmd import accept_capture
+
+            return accept_capture(args.file, args.source, args.confirm)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
+                              args.confirm)
         if not args.quiet:
             print(summary(decoder.stats, decoder.detected), file=sys.stderr)
         return 0
@@ -74,7 +87,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
     prefix = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
     csv_files = CsvFiles(prefix)
     try:
-        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale)
+        decoder = decode_file(args.file, csv_files.write, args.source, args.battery_scale,
+                              args.confirm)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
@@ -127,6 +141,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_decode(args)
         if args.command == "simulate":
             return cmd_simulate(args)
+        if args.command == "inspect":
+            return cmd_inspect(args)
+        if args.command == "capture":
+            return cmd_capture(args)
         return cmd_serve(args)
     except UsageError as e:
         print(f"ifi-gateway: error: {e}", file=sys.stderr)

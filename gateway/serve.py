@@ -41,6 +41,8 @@ from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
     SOURCES,
+    PhaseUndecided,
+    SourceChanged,
     SourceDetected,
     StreamDecoder,
     SyncAcquired,
@@ -115,6 +117,9 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default 15.64/256)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
+    p.add_argument("--confirm", action="store_true",
+                   help="publish a packet only once the next one's marker confirms its boundary "
+                        "(drops packets that lost a byte; adds one packet gap of latency)")
     add_session_arguments(p)
 
 
@@ -134,6 +139,7 @@ class Gateway:
         self.teams_seen: set[int] = set()
         self._rates: collections.deque[tuple[float, dict[str, int]]] = collections.deque()
         self._ended = False
+        self.mode_changed_ns = 0
 
     # -- the reader thread ---------------------------------------------------------------------
 
@@ -187,6 +193,13 @@ class Gateway:
                 log.info("team changed from %d to %d", item.old, item.new)
             elif isinstance(item, SourceDetected):
                 log.info("stream mode: %s", item.source)
+            elif isinstance(item, SourceChanged):
+                self.mode_changed_ns = time.time_ns()
+                log.info("stream mode changed from %s to %s at byte %d (the jumper moved)",
+                         item.old, item.new, item.offset)
+            elif isinstance(item, PhaseUndecided):
+                log.warning("%d equally valid phases at byte %d: publishing nothing until the "
+                            "data tells them apart", item.rivals, item.offset)
 
     def publish_frame(self, frame: Frame) -> None:
         base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
@@ -232,6 +245,8 @@ class Gateway:
             undefined_frames=counts["undefined"], reconnects=self.source.reconnects,
             published=self.publisher.published, recording=recording,
             extra={"zenoh_state": self.publisher.state, "zenoh_error": self.publisher.error},
+            mode_changes=stats.mode_changes, mode_changed_ns=self.mode_changed_ns,
+            phase_undecided=self.decoder.phase_undecided,
         )
 
     def run_health(self) -> None:
@@ -282,6 +297,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                       battery_scale=args.battery_scale)
+    decoder.confirm = args.confirm
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
 
     def on_signal(signum: int, frame: Any) -> None:

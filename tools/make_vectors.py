@@ -156,7 +156,8 @@ def raw_and_health() -> None:
         rates_hz={"oi": 0.0, "legacy": 12.7, "extended": 12.7, "status": 12.75},
         expected_rates_hz={"oi": 0.0, "legacy": 12.72, "extended": 12.72, "status": 12.72},
         resyncs=0, candidates_rejected=0, team_changes=0, undefined_frames=0, reconnects=0,
-        published=2880, recording="",
+        published=2880, recording="", mode_changes=2, mode_changed_ns=T0 - 5 * 10**9,
+        phase_undecided=False,
     )
     h2 = Health(
         name="lab", version="0.1.0", time_ns=T0 + 10**9, uptime_s=3.0,

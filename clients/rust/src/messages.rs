@@ -291,6 +291,15 @@ pub struct Health {
     pub published: u64,
     pub recording: String,
     pub extra: IndexMap<String, rmpv::Value>,
+    /// Layout changes (the jumper moved) since start; absent from older gateways.
+    #[serde(default)]
+    pub mode_changes: u64,
+    /// Receive time of the first packet in the new layout, 0 if it never changed.
+    #[serde(default)]
+    pub mode_changed_ns: u64,
+    /// Rival phases the data has not told apart: nothing is published from them.
+    #[serde(default)]
+    pub phase_undecided: bool,
 }
 
 /// Any decoded frame.

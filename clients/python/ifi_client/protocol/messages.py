@@ -326,6 +326,10 @@ class Health:
     published: int
     recording: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    # The decoder's mode and phase (optional on the wire: older gateways do not send them).
+    mode_changes: int = 0  # layout changes (the jumper moved) since start
+    mode_changed_ns: int = 0  # receive time of the first packet in the new layout, 0: never
+    phase_undecided: bool = False  # rival phases equally valid: nothing published from them
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -452,11 +456,16 @@ def raw_from_dict(d: dict[str, Any]) -> RawPacket:
     return RawPacket(**args)
 
 
+_HEALTH_OPTIONAL = ("mode_changes", "mode_changed_ns", "phase_undecided")
+
+
 def health_from_dict(d: dict[str, Any]) -> Health:
     """A Health message from its wire map; fields this version does not know are ignored,
     so an older client reads a newer gateway's health."""
     args = {}
     for f in fields(Health):
+        if f.name not in d and f.name in _HEALTH_OPTIONAL:
+            continue
         if f.name not in d:
             raise MessageError(f"health: missing field {f.name!r}")
         args[f.name] = _check("health", f.name, d[f.name], _HEALTH_HINTS[f.name],

@@ -6,6 +6,7 @@ with ``json_line``.
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -19,11 +20,15 @@ from ifi_client.tools.args import EXIT_USAGE, OneLineParser, UsageError, positiv
 
 def decode_file(path: str, on_frame: Callable[[Frame], object],
                 source: SourceMode | str = SourceMode.AUTO,
-                battery_scale: float = DEFAULT_BATTERY_SCALE) -> StreamDecoder:
+                battery_scale: float = DEFAULT_BATTERY_SCALE,
+                confirm: bool = True) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
-    decoder's sync, as it did live. Raises CaptureError for a file that cannot be read."""
-    decoder = StreamDecoder(source=source, battery_scale=battery_scale)
+    decoder's sync, as it did live. Nothing waits on a file, so by default each packet's
+    boundary is confirmed before it is emitted (``confirm``): a packet that lost a byte is
+    dropped, not written with shifted fields. Raises CaptureError for a file that cannot be
+    read."""
+    decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm)
     for t, data in read_chunks(path):
         items = decoder.reset() if isinstance(data, Reset) else decoder.receive_data(data, t)
         for item in items:
@@ -35,16 +40,24 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
     return decoder
 
 
+def add_confirm_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-confirm", dest="confirm", action="store_false",
+                        help="emit each packet on its 26th byte as the live path does, without "
+                             "waiting for the next marker to confirm its boundary")
+
+
 def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
     kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
     return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
             f"mode {mode or 'undetected'}; discarded {stats.bytes_discarded} bytes; "
             f"resyncs {stats.resyncs}; rejected candidates {stats.candidates_rejected}; "
-            f"team changes {stats.team_changes}")
+            f"team changes {stats.team_changes}"
+            + (f"; mode changes {stats.mode_changes}" if stats.mode_changes else "")
+            + (f"; undecided phases {stats.phases_undecided}" if stats.phases_undecided else ""))
 
 
 def write_jsonl(path: str, output: str | None, source: SourceMode | str,
-                battery_scale: float) -> StreamDecoder:
+                battery_scale: float, confirm: bool = True) -> StreamDecoder:
     """Decode ``path`` to JSON lines in ``output`` (stdout when None)."""
     try:
         out = open(output, "wb") if output else sys.stdout.buffer
@@ -52,7 +65,7 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
         raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     try:
         return decode_file(path, lambda f: out.write(json_line(f) + b"\n"), source,
-                           battery_scale)
+                           battery_scale, confirm)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     finally:
@@ -70,9 +83,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                     metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    add_confirm_argument(ap)
     try:
         args = ap.parse_args(argv)
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
+                              args.confirm)
     except UsageError as e:
         print(f"ifi-decode: error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -49,9 +49,10 @@ def marker_period(data: bytes) -> int | None:
     top = max(counts.values())
     if top < max(3, len(marks) // 10):
         return None
-    # The shortest strong spacing: a marker inside every third packet (Legacy PWMs at 255)
-    # also repeats at three packets, more often than the true one does.
-    return min(d for d, n in counts.items() if n * 2 >= top)
+    best = min(d for d, n in counts.items() if n == top)
+    # A marker inside every third packet (Legacy PWMs at 255) repeats at three packets more
+    # often than the true one does: prefer a strong divisor of the best spacing.
+    return min(d for d in range(2, best + 1) if best % d == 0 and counts[d] * 2 >= top)
 
 
 def packet_number_behaviour(steps: Counter[int]) -> str | None:

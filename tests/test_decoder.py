@@ -380,3 +380,154 @@ def test_any_bytes_no_exception_and_every_byte_accounted(chunks: list[bytes],
     check_accounting(d)
     assert d.pending == 0
     assert d.stats.bytes_in == sum(map(len, chunks))
+
+
+# -- issue 8: sync from structure, the mode follows the jumper, confirmed boundaries ------------
+
+
+def _kinds(sim: Simulator, count: int) -> list[tuple[str, bytes]]:
+    from ifi_client.protocol.packet import decode_packet
+
+    out = []
+    for i in range(count):
+        raw = sim.packet(i)
+        frame = decode_packet(raw, sim.mode_at(i) == "oi")
+        assert frame is not None
+        out.append((frame.FRAME, raw))
+    return out
+
+
+def decode_kinds(data: bytes, chunk: int = 4096, **kw: object) -> list[tuple[str, bytes]]:
+    d = StreamDecoder(**kw)  # type: ignore[arg-type]
+    items = feed(d, data, chunk) + d.end_of_stream()
+    return [(i.FRAME, i.raw) for i in items if isinstance(i, Frame)]
+
+
+@pytest.mark.parametrize("how", ["constant", "decrement", "shared-by-triplet", "random"])
+@pytest.mark.parametrize("source", ["rc", "oi"])
+def test_packet_number_that_does_not_count_still_locks(how: str, source: str) -> None:
+    sim = Simulator(source=source, packet_numbers=how)
+    for chunk in (1, 26, 4096):
+        assert decode_kinds(sim.stream(300), chunk) == _kinds(sim, 300), chunk
+
+
+def test_repeated_and_skipped_packet_numbers_in_lock_are_not_faults() -> None:
+    packets = [bytearray(RC.packet(i)) for i in range(60)]
+    packets[20][13] = packets[19][13]  # repeated
+    packets[30][13] = (packets[29][13] + 100) & 0xFF  # a jump
+    d = StreamDecoder(source="rc")
+    items = feed(d, b"".join(map(bytes, packets)), 26)
+    assert frames_of(items) == [bytes(p) for p in packets]
+    assert not any(isinstance(i, SyncLost) for i in items)
+
+
+def test_a_counting_packet_number_locks_sooner() -> None:
+    d = StreamDecoder(source="rc")
+    assert len(frames_of(d.receive_data(RC.stream(3)))) == 3
+    d = StreamDecoder(source="rc")
+    flat = Simulator(packet_numbers="constant")
+    assert frames_of(d.receive_data(flat.stream(15))) == []  # the long chain is 16
+    assert len(frames_of(d.receive_data(flat.packet(15)))) == 16
+
+
+def test_equally_valid_phases_wait_for_evidence_and_say_so() -> None:
+    from ifi_client.protocol.stream import PhaseUndecided
+
+    sim = Simulator(source="oi", packet_numbers="constant")
+    idle = sim.packet(0) * 150  # nothing moves: the unplugged ports' FF bytes make rivals
+    d = StreamDecoder()
+    items = d.receive_data(idle)
+    assert frames_of(items) == []
+    undecided = [i for i in items if isinstance(i, PhaseUndecided)]
+    assert len(undecided) == 1 and undecided[0].rivals >= 2
+    assert d.phase_undecided and d.stats.phases_undecided == 1
+    # A joystick moves: the data now tells the phases apart and the true one is published.
+    moving = [sim.packet(i) for i in range(150)]
+    items = d.receive_data(b"".join(moving)) + d.end_of_stream()
+    got = frames_of(items)
+    assert got and set(got) <= set(moving) | {sim.packet(0)}
+    assert got[-100:] == moving[-100:]
+    assert not d.phase_undecided
+
+
+def test_team_4095_channel_63_decodes_with_the_same_recall() -> None:
+    from ifi_client.protocol.simulator import FaultInjector, Faults
+
+    for team, channel in ((4095, 63), (1234, 7)):
+        sim = Simulator(team=team, channel=channel, seed=4)
+        inj = FaultInjector(Faults(noise=0.01, drop=0.005, marker=0.003), seed=4)
+        data = b"".join(inj.apply(sim.packet(i)) for i in range(3000))
+        got = set(decode_all(data))
+        assert len(set(inj.intact) - got) <= 2, team
+
+
+@pytest.mark.parametrize("order", [("status", "extended", "legacy"),
+                                   ("extended", "status", "legacy"),
+                                   ("legacy", "status", "extended"),
+                                   ("legacy", "legacy", "status", "extended"),
+                                   ("legacy",)])
+def test_any_frame_order_decodes_in_rc_mode(order: tuple[str, ...]) -> None:
+    sim = Simulator(order=order)
+    assert decode_kinds(sim.stream(200), source="rc") == _kinds(sim, 200)
+    if len(set(order)) > 1:  # Legacy alone reads as OI in auto (see the mode rule)
+        assert decode_kinds(sim.stream(200)) == _kinds(sim, 200)
+
+
+@pytest.mark.parametrize("confirm", [False, True])
+def test_the_mode_follows_the_jumper_both_ways_many_times(confirm: bool) -> None:
+    from ifi_client.protocol.stream import SourceChanged
+
+    moves = ((600, "oi"), (1200, "rc"), (1500, "oi"), (1800, "rc"))
+    sim = Simulator(jumper=moves)
+    d = StreamDecoder(confirm=confirm)
+    items = feed(d, sim.stream(2100), 26) + d.end_of_stream()
+    assert [(i.FRAME, i.raw) for i in items if isinstance(i, Frame)] == _kinds(sim, 2100)
+    changes = [i for i in items if isinstance(i, SourceChanged)]
+    assert [(c.old, c.new, c.offset) for c in changes] == [
+        ("rc", "oi", 600 * 26), ("oi", "rc", 1200 * 26), ("rc", "oi", 1500 * 26),
+        ("oi", "rc", 1800 * 26)]
+    assert d.stats.mode_changes == 4 and d.mode_changed_at == 1800 * 26
+    check_accounting(d)
+
+
+def test_a_layout_change_holds_packets_until_proven() -> None:
+    sim = Simulator(jumper=((30, "oi"),))
+    d = StreamDecoder()
+    out = feed(d, sim.stream(30), 26)
+    assert len(frames_of(out)) == 30
+    out = feed(d, b"".join(sim.packet(i) for i in range(30, 35)), 26)
+    assert frames_of(out) == [] and d.held == 5  # the type stopped rotating: not yet OI
+    check_accounting(d)
+    out = d.receive_data(sim.packet(35))
+    assert [f.FRAME for f in out if isinstance(f, Frame)] == ["oi"] * 6
+
+
+def test_confirm_drops_the_packet_that_lost_a_byte() -> None:
+    packets = [RC.packet(i) for i in range(30)]
+    data = b"".join(packets[:10]) + packets[10][:20] + packets[10][21:] + b"".join(packets[11:])
+    assert decode_all(data) != packets[:10] + packets[11:]  # the live path emits it shifted
+    d = StreamDecoder(confirm=True)
+    got = frames_of(feed(d, data, 7) + d.end_of_stream())
+    assert got == packets[:10] + packets[11:]
+    check_accounting(d)
+
+
+def test_confirm_keeps_a_packet_whose_successor_is_damaged() -> None:
+    packets = [OI.packet(i) for i in range(30)]
+    hurt = bytearray(packets[11])
+    del hurt[6]  # lost before its control bytes: the marker is still where it was due
+    data = b"".join(packets[:11]) + bytes(hurt) + b"".join(packets[12:])
+    d = StreamDecoder(confirm=True)
+    got = frames_of(feed(d, data, 26) + d.end_of_stream())
+    assert got == packets[:11] + packets[12:]
+
+
+def test_confirm_waits_for_the_next_marker_then_emits() -> None:
+    d = StreamDecoder(source="rc", confirm=True)
+    feed(d, RC.stream(10), 26)
+    nxt = RC.packet(10)
+    assert frames_of(d.receive_data(nxt)) == [RC.packet(9)]
+    assert frames_of(d.receive_data(RC.packet(11)[:11])) == []
+    assert frames_of(d.receive_data(RC.packet(11)[11:12])) == [nxt]  # its 12th byte: CTRL_C
+    assert frames_of(d.receive_data(RC.packet(11)[12:])) == []
+    assert frames_of(d.end_of_stream()) == [RC.packet(11)]  # nothing follows to contradict it

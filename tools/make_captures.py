@@ -52,6 +52,9 @@ CAPTURES: dict[str, tuple[bytes, str]] = {
     "rc-noisy-bursts-lost-bytes-flips-markers": (noisy(1000, 21), "auto"),
     "oi-noisy-bursts-lost-bytes-flips-markers": (noisy(1000, 22, source="oi"), "auto"),
     "rc-noisy-packet-number-constant": (noisy(1000, 23, packet_numbers="constant"), "auto"),
+    "rc-noisy-team-4095-channel-63": (noisy(1000, 24, team=4095, channel=63), "auto"),
+    "jumper-noisy-rc-to-oi-and-back": (
+        noisy(900, 25, jumper=((300, "oi"), (600, "rc"))), "auto"),
 }
 
 

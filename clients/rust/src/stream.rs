@@ -138,6 +138,7 @@ pub struct StreamDecoder {
     locked: bool,
     last_start: i64,
     channel: u8,
+    last_pn: u8,
     prev_team: Option<u16>,
     oi_type: Option<u8>,
     proving: bool,
@@ -195,6 +196,7 @@ impl StreamDecoder {
             locked: false,
             last_start: -1,
             channel: 0,
+            last_pn: 0,
             prev_team: None,
             oi_type: None,
             proving: mode == Mode::Auto,
@@ -764,10 +766,14 @@ impl StreamDecoder {
 
     /// Recover packets stranded between the lost lock and the new one.
     fn backfill(&mut self, start: usize, team: u16, events: &mut Vec<Event>) {
-        if self.prev_team.is_some_and(|t| t != team)
-            || (team == FF_TEAM && self.channel == FF_CHANNEL)
-            || start < P
-        {
+        if self.prev_team.is_some_and(|t| t != team) || start < P {
+            return;
+        }
+        // The FF phase's team must also carry a packet number between the two locks' numbers.
+        let suspect = team == FF_TEAM && self.channel == FF_CHANNEL;
+        let mut lo_pn = self.last_pn;
+        let mut span = self.buf[start + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
+        if suspect && !(self.prev_team == Some(team) && (2..=2 * MAX_PACKET_STEP).contains(&span)) {
             return;
         }
         let limit = start - P + 2;
@@ -775,11 +781,17 @@ impl StreamDecoder {
         while let Some(c) = q.filter(|c| *c + P <= start) {
             let b = &self.buf;
             let ft = type_bits(b, c);
+            let step = b[c + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
             if team_at(b, c) == team
                 && b[c + CTRL_C_OFFSET] & 0x3F == self.channel
                 && !(self.mode == Mode::Rc && ft == TYPE_UNDEFINED)
                 && !(self.mode == Mode::Oi && Some(ft) != self.oi_type)
+                && !(suspect && !(0 < step && step < span))
             {
+                if suspect {
+                    lo_pn = b[c + PACKET_NUMBER_OFFSET];
+                    span -= step;
+                }
                 let t = self.time_at(c + P);
                 self.accept(c, events, t);
                 q = find_sync(&self.buf, c + P, limit);
@@ -799,6 +811,7 @@ impl StreamDecoder {
         self.last_start = q as i64;
         self.pos = q + P;
         let raw = self.buf[q..q + P].to_vec();
+        self.last_pn = raw[PACKET_NUMBER_OFFSET];
         let offset = self.base + q as u64;
         if self.confirm {
             if offset < self.confirmed_end {

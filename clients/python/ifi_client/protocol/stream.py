@@ -29,7 +29,8 @@ constant pair). The packet number is evidence only:
 * a rejected candidate is retried from its next byte, as rust-mavlink and gpsd do, so a real
   packet hidden behind a false marker is never lost. Hunting emits the whole proven chain at
   once, and backfills packets stranded between the lost lock and the new one (same team and
-  channel, whole packets, no overlap), so no packet is lost to locking.
+  channel, whole packets; for the FF phase's team, numbers between the two locks'), so no packet
+  is lost to locking.
 * Locked: the next packet must start exactly 26 bytes on, with the marker, team and channel
   (and, fixed ``oi``, the type bits). A repeated or skipped packet number is not a fault. It is
   emitted the moment its 26th byte arrives. Any failed check drops the lock and hunting resumes
@@ -230,6 +231,7 @@ class StreamDecoder:
         self._locked = False
         self._last_start = -1  # index of the last accepted packet
         self._channel = 0
+        self._last_pn = 0  # of the last accepted packet: backfill's evidence for the FF team
         self._prev_team: int | None = None  # team of the lock last lost, for backfill
         self._oi_type = -1  # the constant frame type of an OI stream
         self._proving = self.source is SourceMode.AUTO  # auto: holding until the mode is proven
@@ -411,6 +413,7 @@ class StreamDecoder:
         if q != start:
             self._last_start = q - PACKET_SIZE
             self._acct = self._pos = q
+            self._last_pn = buf[q - PACKET_SIZE + PACKET_NUMBER_OFFSET]
         if not reason and q + 2 <= n and (buf[q] != 0xFF or buf[q + 1] != 0xFF):
             reason = "sync marker"  # don't wait for the rest of a lost packet
         if reason:
@@ -712,18 +715,29 @@ class StreamDecoder:
     def _backfill(self, start: int, team: int, events: list) -> None:
         """Recover packets stranded between the lost lock and the new one (each too close to
         damage on both sides to form a chain of its own): whole packets with the marker and the
-        same team and channel. Not for the FF phase's team, which noise can forge."""
-        if (self._prev_team not in (None, team)
-                or (team == FF_TEAM and self._channel == FF_CHANNEL)):
+        same team and channel, after the lost lock. The FF phase's team, which noise can forge,
+        also needs packet numbers between the two locks' numbers."""
+        if self._prev_team not in (None, team):
             return
         buf = self._buf
+        # The FF phase's team must also carry a packet number between the two locks' numbers.
+        suspect = team == FF_TEAM and self._channel == FF_CHANNEL
+        lo_pn = self._last_pn
+        span = (buf[start + PACKET_NUMBER_OFFSET] - lo_pn) & 0xFF
+        if suspect and not (self._prev_team == team and 1 < span <= 2 * MAX_PACKET_STEP):
+            return
         limit = start - PACKET_SIZE + 2
         q = buf.find(SYNC, max(self._last_start + 1, 0), limit)
         while 0 <= q <= start - PACKET_SIZE:
             ft = frame_type(buf, q)
+            step = (buf[q + PACKET_NUMBER_OFFSET] - lo_pn) & 0xFF
             if (self._team_at(q) == team and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel
                     and not (self.source is SourceMode.RC and ft == TYPE_UNDEFINED)
-                    and not (self.source is SourceMode.OI and ft != self._oi_type)):
+                    and not (self.source is SourceMode.OI and ft != self._oi_type)
+                    and not (suspect and not 0 < step < span)):
+                if suspect:
+                    lo_pn = buf[q + PACKET_NUMBER_OFFSET]
+                    span -= step
                 self._accept(q, events, self._time_at(q + PACKET_SIZE))
                 q = buf.find(SYNC, q + PACKET_SIZE, limit)
             else:
@@ -740,6 +754,7 @@ class StreamDecoder:
         self._last_start = q
         self._pos = q + PACKET_SIZE
         raw = bytes(self._buf[q:q + PACKET_SIZE])
+        self._last_pn = raw[PACKET_NUMBER_OFFSET]
         offset = self._base + q
         if self.confirm:
             if offset < self._confirmed_end:

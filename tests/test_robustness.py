@@ -61,3 +61,61 @@ def test_heavy_damage_still_never_duplicates() -> None:
 def test_clean_stream_is_perfect() -> None:
     recall, false, dups, damaged = score("rc", Faults(), seed=3)
     assert (recall, false, dups, damaged) == (1.0, 0, 0, 0)
+
+
+# -- issue 8: what `decode` gives on the streams that once gave nothing, and on noisy ones -----
+
+TARGET_FAULTS = Faults(noise=0.01, drop=0.005, flip=0.005, marker=0.003)
+
+
+def decode_capture(tmp_path, data: bytes) -> list:
+    from ifi_client.tools.decode import decode_file
+
+    cap = tmp_path / "cap.bin"
+    cap.write_bytes(data)
+    frames: list = []
+    decode_file(str(cap), frames.append)  # what `ifi-gateway decode` does: boundaries confirmed
+    return frames
+
+
+@pytest.mark.parametrize("source", ["rc", "oi"])
+@pytest.mark.parametrize("seed", [11, 12])
+def test_decode_meets_the_noisy_targets(tmp_path, source: str, seed: int) -> None:
+    sent = sent_packets(source, seed)
+    inj = FaultInjector(TARGET_FAULTS, seed=seed)
+    frames = decode_capture(tmp_path, b"".join(inj.apply(p) for p in sent))
+    got = [f.raw for f in frames]
+    intact = set(inj.intact)
+    assert len(intact & set(got)) / len(intact) >= 0.999
+    assert len(got) == len(set(got))
+    # A flipped data bit cannot be seen without a checksum: those are counted apart.
+    false = [g for g in got if g not in set(sent) and g not in set(inj.flipped)]
+    assert len(false) <= 0.001 * len(got), len(false)
+
+
+TABLE = {
+    "packet-number-constant": Simulator(packet_numbers="constant"),
+    "packet-number-counting-down": Simulator(packet_numbers="decrement"),
+    "packet-number-shared-by-triplet": Simulator(packet_numbers="shared-by-triplet"),
+    "packet-number-random": Simulator(packet_numbers="random"),
+    "oi-ports-3-4-unplugged-packet-number-constant": Simulator(source="oi",
+                                                               packet_numbers="constant"),
+    "jumper-rc-then-oi-for-600-then-rc": Simulator(jumper=((600, "oi"), (1200, "rc"))),
+}
+
+
+@pytest.mark.parametrize("name", TABLE)
+def test_the_streams_that_once_gave_nothing(tmp_path, name: str) -> None:
+    from ifi_client.protocol.packet import decode_packet
+
+    sim = TABLE[name]
+    count = 1800 if name.startswith("jumper") else 2000
+    sent = [sim.packet(i) for i in range(count)]
+    frames = decode_capture(tmp_path, b"".join(sent))
+    kinds = {}
+    for i, raw in enumerate(sent):
+        frame = decode_packet(raw, sim.mode_at(i) == "oi")
+        assert frame is not None
+        kinds[raw] = frame.FRAME
+    assert [f.raw for f in frames] == sent  # every one, once, in order
+    assert all(f.FRAME == kinds[f.raw] for f in frames)  # under its true kind

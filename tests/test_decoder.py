@@ -531,3 +531,17 @@ def test_confirm_waits_for_the_next_marker_then_emits() -> None:
     assert frames_of(d.receive_data(RC.packet(11)[11:12])) == [nxt]  # its 12th byte: CTRL_C
     assert frames_of(d.receive_data(RC.packet(11)[12:])) == []
     assert frames_of(d.end_of_stream()) == [RC.packet(11)]  # nothing follows to contradict it
+
+
+def test_health_from_an_older_gateway_reads_without_the_mode_fields() -> None:
+    from conftest import load_vectors
+
+    from ifi_client.protocol.messages import health_from_dict
+
+    message = load_vectors("health")[0]["message"]
+    assert message["mode_changes"] == 2 and message["phase_undecided"] is False
+    old = {k: v for k, v in message.items()
+           if k not in ("mode_changes", "mode_changed_ns", "phase_undecided")}
+    h = health_from_dict(old)
+    assert (h.mode_changes, h.mode_changed_ns, h.phase_undecided) == (0, 0, False)
+    assert health_from_dict(message).mode_changes == 2

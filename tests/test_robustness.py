@@ -119,3 +119,38 @@ def test_the_streams_that_once_gave_nothing(tmp_path, name: str) -> None:
         kinds[raw] = frame.FRAME
     assert [f.raw for f in frames] == sent  # every one, once, in order
     assert all(f.FRAME == kinds[f.raw] for f in frames)  # under its true kind
+
+
+@pytest.mark.e2e
+def test_serve_confirm_publishes_only_confirmed_boundaries(tmp_path) -> None:
+    import time
+
+    import zenoh
+    from gwutil import Collector, GatewayProc, client, free_port, router_config, serve_args
+    from gwutil import wait_for
+
+    packets = [Simulator().packet(i) for i in range(60)]
+    # Packet 20 loses a byte after its control bytes: the live path cannot see it in time.
+    damaged = b"".join(packets[:20]) + packets[20][:17] + packets[20][18:] + b"".join(
+        packets[21:])
+    capture = tmp_path / "lost-byte.bin"
+    capture.write_bytes(damaged)
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    gw = None
+    try:
+        with client(port) as c:
+            got = Collector()
+            c.subscribe("*", callback=got, history=False)
+            time.sleep(0.3)
+            gw = GatewayProc(serve_args("--replay", str(capture), "--confirm", "--speed", "4",
+                                        connect=port), tmp_path / "gw.log")
+            wait_for(lambda: len(got.frames()) >= 59, timeout=30, what="59 frames")
+            h = wait_for(lambda: (x := c.health("test-gw")) is not None
+                         and x.source_state == "finished" and x, what="health: finished")
+            assert [f.raw for f in got.frames()] == packets[:20] + packets[21:]
+            assert h.mode_changes == 0 and h.phase_undecided is False
+    finally:
+        if gw is not None:
+            gw.stop()
+        router.close()

@@ -126,8 +126,15 @@ def test_serve_confirm_publishes_only_confirmed_boundaries(tmp_path) -> None:
     import time
 
     import zenoh
-    from gwutil import Collector, GatewayProc, client, free_port, router_config, serve_args
-    from gwutil import wait_for
+    from gwutil import (
+        Collector,
+        GatewayProc,
+        client,
+        free_port,
+        router_config,
+        serve_args,
+        wait_for,
+    )
 
     packets = [Simulator().packet(i) for i in range(60)]
     # Packet 20 loses a byte after its control bytes: the live path cannot see it in time.

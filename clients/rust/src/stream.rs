@@ -910,16 +910,16 @@ impl StreamDecoder {
             .collect();
         let k = types.len();
         let last = types[k - 1];
-        if n >= 3 && types[k - 3] != types[k - 2] && types[k - 2] != types[k - 1] {
-            self.decide(Source::Rc, events);
-        } else if self.detected == Some(Source::Oi)
+        let rotates = n >= 3 && types[k - 3] != types[k - 2] && types[k - 2] != types[k - 1];
+        let oi_again = self.detected == Some(Source::Oi)
             && n >= LOCK_PACKETS
             && types[k - LOCK_PACKETS..]
                 .iter()
-                .all(|t| Some(*t) == self.oi_type)
-        {
-            self.decide(Source::Oi, events);
-        } else if n >= DETECT_PACKETS && types.iter().all(|t| *t == last) {
+                .all(|t| Some(*t) == self.oi_type);
+        let constant = n >= DETECT_PACKETS && types.iter().all(|t| *t == last);
+        if rotates {
+            self.decide(Source::Rc, events);
+        } else if oi_again || constant {
             self.decide(Source::Oi, events);
         } else if n >= MAX_HOLD {
             self.decide(Source::Rc, events);

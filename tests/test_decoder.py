@@ -261,9 +261,11 @@ def test_undefined_frame_type_reported_in_sync() -> None:
 
 def test_no_frames_from_ff_heavy_noise() -> None:
     rng = random.Random(42)
-    for p_ff in (0.3, 0.5, 0.8, 1.0):
+    for p_ff in (0.3, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0):
         noise = bytes(0xFF if rng.random() < p_ff else rng.randrange(256) for _ in range(50_000))
-        assert len(decode_all(noise)) <= 3, p_ff
+        assert decode_all(noise) == [], p_ff
+        d = StreamDecoder(confirm=True)
+        assert frames_of(d.receive_data(noise) + d.end_of_stream()) == [], p_ff
 
 
 def test_no_frames_from_repeating_ff_patterns() -> None:

@@ -377,14 +377,13 @@ class StreamDecoder:
                 if follow and not slow:
                     ft = buf[q + CTRL_C_OFFSET] >> 6 & 2 | buf[q + CTRL_A_OFFSET] >> 4 & 1
                     if is_oi:
-                        brk = ft != oi_type
+                        slow = ft != oi_type
+                    elif succ[prev] == ft:
+                        prev = ft
+                    elif succ[prev] >= 0 or ft == prev:
+                        slow = True  # the rotation broke: re-prove the layout
                     else:
-                        s = succ[prev]
-                        brk = s != ft and (s >= 0 or ft == prev)
-                        if not brk:
-                            succ[prev] = ft
-                            prev = ft
-                    slow = brk
+                        succ[prev] = prev = ft
                 if slow:
                     # Holding: the mode is being proven (or re-proven: the layout broke).
                     self._prev_ft = prev

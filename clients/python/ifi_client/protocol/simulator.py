@@ -13,6 +13,9 @@ comparison and the simulator itself holds no clock (the gateway paces it). What 
 * OI mode: ports 1 and 2 sweep with buttons pressed now and then; ports 3 and 4 are unplugged
   and read 255 on every axis, which puts ``FF FF`` at fixed offsets in every packet.
 * Checksum bytes are random: IFI's algorithm is proprietary and nothing checks them.
+* The open points of the protocol, as options: ``packet_numbers`` (increment, constant,
+  decrement, shared-by-triplet, random), ``order`` (any RC frame order, or Legacy alone),
+  ``unplugged`` (which OI ports read 255), ``jumper`` (moves between layouts at given packets).
 
 ``FaultInjector`` damages a stream the way a radio link and a serial line do and records which
 packets went out intact, so tests can score a decoder against the truth.

@@ -419,12 +419,21 @@ class StreamDecoder:
             self._lose_lock(events, reason)
 
     def _run_locked_confirmed(self, events: list, rx_time_ns: int) -> None:
-        """``confirm``: a packet waits for the next one's marker, team and channel."""
+        """``confirm``: a packet waits for the next one's marker, team and channel. The common
+        case (boundary where due, layout unchanged) is inlined; the rest goes through
+        ``_settle`` and ``_accept``."""
         buf = self._buf
         n = len(buf)
         team = self.team
         assert team is not None
+        team_hi = team >> 8
+        team_lo = team & 0xFF
+        channel = self._channel
         fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
+        follow = self.source is SourceMode.AUTO
+        succ = self._succ
+        scale = self.battery_scale
+        counts = self.stats.packets
         ends = self._chunk_ends
         earlier_end = ends[-2][0] - self._base if len(ends) > 1 else -1
         q = self._last_start + PACKET_SIZE
@@ -435,23 +444,55 @@ class StreamDecoder:
                 break
             if q + HEADER > n:
                 break
-            if self._team_at(q) != team or buf[q + CTRL_C_OFFSET] & 0x3F != self._channel:
+            if (buf[q + CTRL_B_OFFSET] != team_lo or buf[q + CTRL_A_OFFSET] & 0x0F != team_hi
+                    or buf[q + CTRL_C_OFFSET] & 0x3F != channel):
                 # The marker is where it was due, so the waiting packet is whole: the damage
                 # is in the next one.
                 reason = "team" if self._team_at(q) != team else "channel"
                 if self._pending is not None:
                     self._settle(False, events)
                 break
-            if self._pending is not None:
-                self._settle(False, events)  # its boundary is where it was due
+            pending = self._pending
+            if pending is not None:  # its boundary is where it was due
+                raw, t, offset = pending
+                fast = not follow
+                if follow and not self._proving:
+                    ft = raw[CTRL_C_OFFSET] >> 6 & 2 | raw[CTRL_A_OFFSET] >> 4 & 1
+                    if self.detected is SourceMode.OI:
+                        fast = ft == self._oi_type
+                    else:
+                        prev = self._prev_ft
+                        nxt = succ[prev]
+                        fast = nxt == ft or (nxt < 0 and ft != prev)
+                        if fast:
+                            succ[prev] = self._prev_ft = ft
+                if fast:
+                    self._pending = None
+                    self._confirmed_end = offset + PACKET_SIZE
+                    seq = self.next_seq
+                    self.next_seq = seq + 1
+                    frame = decode_packet(raw, self.detected is SourceMode.OI, seq, t, scale)
+                    if frame is None:
+                        counts["undefined"] += 1
+                        events.append(UndefinedFrameReceived(seq, team, raw, t))
+                    else:
+                        counts[frame.FRAME] += 1
+                        events.append(frame)
+                else:
+                    self._settle(False, events)
             if q + PACKET_SIZE > n:
                 break
             if fixed_oi >= 0 and frame_type(buf, q) != fixed_oi:
                 reason = "frame type"
                 break
             t = rx_time_ns if q + PACKET_SIZE > earlier_end else self._time_at(q + PACKET_SIZE)
-            self._accept(q, events, t)
+            # Contiguous with the packet just confirmed: nothing to discard, nothing shared.
+            raw = bytes(buf[q:q + PACKET_SIZE])
+            self._last_pn = raw[PACKET_NUMBER_OFFSET]
+            self._last_start = q
             q += PACKET_SIZE
+            self._acct = self._pos = q
+            self._pending = (raw, t, self._base + q - PACKET_SIZE)
         if reason:
             self._lose_lock(events, reason)
 

@@ -12,6 +12,9 @@ from hypothesis import strategies as st
 from ifi_client.protocol.messages import Frame
 from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import (
+    BACKFILL_BYTES,
+    MAX_RIVAL_PACKETS,
+    RIVAL_WINDOW,
     SourceDetected,
     StreamDecoder,
     SyncAcquired,
@@ -547,3 +550,14 @@ def test_health_from_an_older_gateway_reads_without_the_mode_fields() -> None:
     h = health_from_dict(old)
     assert (h.mode_changes, h.mode_changed_ns, h.phase_undecided) == (0, 0, False)
     assert health_from_dict(message).mode_changes == 2
+
+
+def test_memory_stays_bounded_while_phases_are_undecided() -> None:
+    idle = Simulator(source="oi", packet_numbers="constant").packet(0)
+    d = StreamDecoder()
+    for _ in range(600):
+        d.receive_data(idle)
+        # what backfill keeps behind the candidate, plus the longest comparison ahead of it
+        assert len(d._buf) <= BACKFILL_BYTES + RIVAL_WINDOW + (MAX_RIVAL_PACKETS + 1) * 26
+    assert d.phase_undecided and d.stats.packets_total == 0
+    check_accounting(d)

@@ -57,8 +57,9 @@ Bytes are accounted exactly: ``bytes_in == 26 * (packets + held) + bytes_discard
 bytes_shared + pending`` where ``held`` counts accepted packets not yet emitted (held while the
 mode is proven, or waiting for their boundary to be confirmed), and ``bytes_shared`` counts
 bytes that ended up in two accepted packets (a packet that began inside a damaged one). Memory
-is bounded: the buffer holds at most the rival comparison (``MAX_RIVAL_PACKETS`` packets plus
-the window) or the backfill window, and at most ``MAX_HOLD`` held packets.
+is bounded: the buffer holds at most the backfill window behind the candidate plus the rival
+comparison ahead of it (``MAX_RIVAL_PACKETS`` packets and the window: about 3 kB), and at most
+``MAX_HOLD`` held packets.
 """
 
 from __future__ import annotations

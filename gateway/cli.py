@@ -9,6 +9,8 @@ from collections.abc import Sequence
 from typing import Any
 
 from gateway import __version__
+from gateway.capture_cmd import add_capture_parser, cmd_capture
+from gateway.inspect import add_inspect_parser, cmd_inspect
 from gateway.serve import add_serve_parser, cmd_serve
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.names import MapError, load_map
@@ -22,7 +24,13 @@ from ifi_client.tools.args import (
     int_range,
     positive_float,
 )
-from ifi_client.tools.decode import decode_file, problems, summary, write_jsonl
+from ifi_client.tools.decode import (
+    add_confirm_argument,
+    decode_file,
+    problems,
+    summary,
+    write_jsonl,
+)
 
 
 def _faults(text: str) -> Faults:
@@ -56,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                    metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    add_confirm_argument(p)
+    p.add_argument("--accept", action="store_true",
+                   help="write FILE.expected.jsonl beside a capture: its frames and final "
+                        "counters, the output tests/test_captures.py compares against")
 
     p = sub.add_parser("simulate", help="write a synthetic Dashboard-port stream")
     p.add_argument("--source", choices=("rc", "oi"), default="rc")
@@ -71,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
 
     add_serve_parser(sub)
+    add_inspect_parser(sub)
+    add_capture_parser(sub)
     return parser
 
 
@@ -82,6 +96,10 @@ def _report(args: argparse.Namespace, decoder: Any, damage: list[Damage]) -> int
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
+    if args.format == "jsonl" and args.accept:
+        from gateway.capture_cmd import accept_capture
+
+        return accept_capture(args.file, args.source, args.confirm)
     team_map = None
     if args.map:
         try:
@@ -91,7 +109,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
     damage: list[Damage] = []
     if args.format == "jsonl" and team_map is None:
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
-                              damage=damage)
+                              args.confirm, damage)
         if not args.quiet:
             print(summary(decoder.stats, decoder.detected), file=sys.stderr)
         return _report(args, decoder, damage)
@@ -117,7 +135,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
         lambda frame: [w.write(frame) for w in writers])
     try:
         decoder = decode_file(args.file, write, args.source, args.battery_scale,
-                              damage=damage)
+                              args.confirm, damage=damage)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
@@ -173,6 +191,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_decode(args)
         if args.command == "simulate":
             return cmd_simulate(args)
+        if args.command == "inspect":
+            return cmd_inspect(args)
+        if args.command == "capture":
+            return cmd_capture(args)
         return cmd_serve(args)
     except UsageError as e:
         print(f"ifi-gateway: error: {e}", file=sys.stderr)

@@ -50,6 +50,8 @@ from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
     SOURCES,
+    PhaseUndecided,
+    SourceChanged,
     SourceDetected,
     StreamDecoder,
     SyncAcquired,
@@ -132,6 +134,9 @@ def add_serve_parser(sub: Any) -> None:
                    help="the team's map (TOML: names, units, scales for its bytes), published "
                         "on <prefix>/<team>/map for every team seen")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
+    p.add_argument("--confirm", action="store_true",
+                   help="publish a packet only once the next one's marker confirms its boundary "
+                        "(drops packets that lost a byte; adds one packet gap of latency)")
     add_session_arguments(p)
 
 
@@ -154,6 +159,7 @@ class Gateway:
         self._rates: collections.deque[tuple[float, dict[str, int]]] = collections.deque()
         self._ended = False
         self.recording_error = ""
+        self.mode_changed_ns = 0
 
     # -- the reader thread ---------------------------------------------------------------------
 
@@ -240,6 +246,13 @@ class Gateway:
                     log.info("team changed from %d to %d", old, new)
                 case SourceDetected(source=source):
                     log.info("stream mode: %s", source)
+                case SourceChanged(old=old, new=new, offset=offset):
+                    self.mode_changed_ns = time.time_ns()
+                    log.info("stream mode changed from %s to %s at byte %d (the jumper moved)",
+                             old, new, offset)
+                case PhaseUndecided(rivals=rivals, offset=offset):
+                    log.warning("%d equally valid phases at byte %d: publishing nothing until "
+                                "the data tells them apart", rivals, offset)
 
     def publish_frame(self, frame: Frame) -> None:
         base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
@@ -292,6 +305,8 @@ class Gateway:
                    "serial_low_latency": self.source.low_latency.flag,
                    "latency_timer_ms": self.source.low_latency.timer_ms},
             recording_error=self.recording_error,
+            mode_changes=stats.mode_changes, mode_changed_ns=self.mode_changed_ns,
+            phase_undecided=self.decoder.phase_undecided,
         )
 
     def run_health(self) -> None:
@@ -359,6 +374,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                             battery_scale=args.battery_scale)
+    decoder.confirm = args.confirm
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
     gw.team_map = team_map
 

@@ -36,3 +36,15 @@ def test_keeps_the_first_team_until_it_falls_silent() -> None:
     assert f.accept(321, now=4.1)  # 3.1 s: the view moves
     assert f.team == 321
     assert not f.accept(1234, now=4.2)
+
+
+def test_the_mode_comes_from_a_config_file_when_no_option_gives_it(tmp_path) -> None:
+    from ifi_client.client.session import SessionOptions
+
+    conf = tmp_path / "laptop.json5"
+    conf.write_text('{mode: "client", connect: {endpoints: ["tcp/127.0.0.1:7447"]}}')
+    options = SessionOptions(config_file=str(conf))
+    assert options.effective_mode == "client"
+    options.to_config()  # a client whose file names its router needs no --connect
+    assert SessionOptions(mode="router", config_file=str(conf)).effective_mode == "router"
+    assert SessionOptions().effective_mode == "peer"

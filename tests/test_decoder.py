@@ -12,6 +12,9 @@ from hypothesis import strategies as st
 from ifi_client.protocol.messages import Frame
 from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import (
+    BACKFILL_BYTES,
+    MAX_RIVAL_PACKETS,
+    RIVAL_WINDOW,
     SourceDetected,
     StreamDecoder,
     SyncAcquired,
@@ -22,6 +25,7 @@ from ifi_client.protocol.stream import (
 
 RC = Simulator(source="rc", team=1234)
 OI = Simulator(source="oi", team=1234)
+OI_PLUGGED = Simulator(source="oi", team=1234, unplugged=())
 
 
 def frames_of(items: list) -> list[bytes]:
@@ -85,11 +89,18 @@ def test_every_frame_keeps_the_time_its_last_byte_arrived() -> None:
 
 
 def test_held_packets_are_accounted() -> None:
+    d = StreamDecoder(source="rc", confirm=True)
+    d.receive_data(RC.stream(5))  # the fifth waits for the sixth's marker
+    assert d.held == 1 and d.stats.packets_total == 4
+    check_accounting(d)
+    d.end_of_stream()
+    assert d.held == 0 and d.stats.packets_total == 5
+    check_accounting(d)
     d = StreamDecoder()
-    d.receive_data(OI.stream(5))  # five constant-type packets: not yet enough to say OI
+    d.receive_data(b"".join(OI_PLUGGED.packet(i) for i in range(5)))  # not yet enough for OI
     assert d.held == 5 and d.detected is None
     check_accounting(d)
-    d.receive_data(OI.packet(5))
+    d.receive_data(OI_PLUGGED.packet(5))
     assert d.held == 0 and d.detected == "oi"
     check_accounting(d)
 
@@ -253,14 +264,24 @@ def test_undefined_frame_type_reported_in_sync() -> None:
 
 def test_no_frames_from_ff_heavy_noise() -> None:
     rng = random.Random(42)
-    for p_ff in (0.3, 0.5, 0.8, 1.0):
+    for p_ff in (0.3, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0):
         noise = bytes(0xFF if rng.random() < p_ff else rng.randrange(256) for _ in range(50_000))
-        assert len(decode_all(noise)) <= 3, p_ff
+        assert decode_all(noise) == [], p_ff
+        d = StreamDecoder(confirm=True)
+        assert frames_of(d.receive_data(noise) + d.end_of_stream()) == [], p_ff
 
 
 def test_no_frames_from_repeating_ff_patterns() -> None:
-    for pattern in (b"\xff", b"\xff\xff\x00", b"\xff\xff" + bytes(24), b"\xff" * 25 + b"\x00"):
+    # FF alone reads team 4095 on channel 63 with a constant number; the last pattern makes
+    # 24 equally valid phases that nothing ever tells apart.
+    for pattern in (b"\xff", b"\xff\xff\x00", b"\xff" * 25 + b"\x00"):
         assert decode_all(pattern * 2000) == [], pattern
+
+
+def test_one_packet_repeated_is_a_stream() -> None:
+    # Marker, team 0, channel 0, Legacy bits, a constant packet number: nothing in the
+    # structure says it is not a robot, so it decodes (on the long chain).
+    assert decode_all((b"\xff\xff" + bytes(24)) * 100) == [b"\xff\xff" + bytes(24)] * 100
 
 
 # -- auto detection ----------------------------------------------------------------------------
@@ -364,3 +385,179 @@ def test_any_bytes_no_exception_and_every_byte_accounted(chunks: list[bytes],
     check_accounting(d)
     assert d.pending == 0
     assert d.stats.bytes_in == sum(map(len, chunks))
+
+
+# -- issue 8: sync from structure, the mode follows the jumper, confirmed boundaries ------------
+
+
+def _kinds(sim: Simulator, count: int) -> list[tuple[str, bytes]]:
+    from ifi_client.protocol.packet import decode_packet
+
+    out = []
+    for i in range(count):
+        raw = sim.packet(i)
+        frame = decode_packet(raw, sim.mode_at(i) == "oi")
+        assert frame is not None
+        out.append((frame.FRAME, raw))
+    return out
+
+
+def decode_kinds(data: bytes, chunk: int = 4096, **kw: object) -> list[tuple[str, bytes]]:
+    d = StreamDecoder(**kw)  # type: ignore[arg-type]
+    items = feed(d, data, chunk) + d.end_of_stream()
+    return [(i.FRAME, i.raw) for i in items if isinstance(i, Frame)]
+
+
+@pytest.mark.parametrize("how", ["constant", "decrement", "shared-by-triplet", "random"])
+@pytest.mark.parametrize("source", ["rc", "oi"])
+def test_packet_number_that_does_not_count_still_locks(how: str, source: str) -> None:
+    sim = Simulator(source=source, packet_numbers=how)
+    for chunk in (1, 26, 4096):
+        assert decode_kinds(sim.stream(300), chunk) == _kinds(sim, 300), chunk
+
+
+def test_repeated_and_skipped_packet_numbers_in_lock_are_not_faults() -> None:
+    packets = [bytearray(RC.packet(i)) for i in range(60)]
+    packets[20][13] = packets[19][13]  # repeated
+    packets[30][13] = (packets[29][13] + 100) & 0xFF  # a jump
+    d = StreamDecoder(source="rc")
+    items = feed(d, b"".join(map(bytes, packets)), 26)
+    assert frames_of(items) == [bytes(p) for p in packets]
+    assert not any(isinstance(i, SyncLost) for i in items)
+
+
+def test_a_counting_packet_number_locks_sooner() -> None:
+    d = StreamDecoder(source="rc")
+    assert len(frames_of(d.receive_data(RC.stream(3)))) == 3
+    d = StreamDecoder(source="rc")
+    flat = Simulator(packet_numbers="constant")
+    assert frames_of(d.receive_data(flat.stream(15))) == []  # the long chain is 16
+    assert len(frames_of(d.receive_data(flat.packet(15)))) == 16
+
+
+def test_equally_valid_phases_wait_for_evidence_and_say_so() -> None:
+    from ifi_client.protocol.stream import PhaseUndecided
+
+    sim = Simulator(source="oi", packet_numbers="constant")
+    idle = sim.packet(0) * 150  # nothing moves: the unplugged ports' FF bytes make rivals
+    d = StreamDecoder()
+    items = d.receive_data(idle)
+    assert frames_of(items) == []
+    undecided = [i for i in items if isinstance(i, PhaseUndecided)]
+    assert len(undecided) == 1 and undecided[0].rivals >= 2
+    assert d.phase_undecided and d.stats.phases_undecided == 1
+    # A joystick moves: the data now tells the phases apart and the true one is published.
+    moving = [sim.packet(i) for i in range(150)]
+    items = d.receive_data(b"".join(moving)) + d.end_of_stream()
+    got = frames_of(items)
+    assert got and set(got) <= set(moving) | {sim.packet(0)}
+    assert got[-100:] == moving[-100:]
+    assert not d.phase_undecided
+
+
+def test_team_4095_channel_63_decodes_with_the_same_recall() -> None:
+    from ifi_client.protocol.simulator import FaultInjector, Faults
+
+    for team, channel in ((4095, 63), (1234, 7)):
+        sim = Simulator(team=team, channel=channel, seed=4)
+        inj = FaultInjector(Faults(noise=0.01, drop=0.005, marker=0.003), seed=4)
+        data = b"".join(inj.apply(sim.packet(i)) for i in range(3000))
+        got = set(decode_all(data))
+        assert len(set(inj.intact) - got) <= 2, team
+
+
+@pytest.mark.parametrize("order", [("status", "extended", "legacy"),
+                                   ("extended", "status", "legacy"),
+                                   ("legacy", "status", "extended"),
+                                   ("legacy", "legacy", "status", "extended"),
+                                   ("legacy",)])
+def test_any_frame_order_decodes_in_rc_mode(order: tuple[str, ...]) -> None:
+    sim = Simulator(order=order)
+    assert decode_kinds(sim.stream(200), source="rc") == _kinds(sim, 200)
+    if len(set(order)) > 1:  # Legacy alone reads as OI in auto (see the mode rule)
+        assert decode_kinds(sim.stream(200)) == _kinds(sim, 200)
+
+
+@pytest.mark.parametrize("confirm", [False, True])
+def test_the_mode_follows_the_jumper_both_ways_many_times(confirm: bool) -> None:
+    from ifi_client.protocol.stream import SourceChanged
+
+    moves = ((600, "oi"), (1200, "rc"), (1500, "oi"), (1800, "rc"))
+    sim = Simulator(jumper=moves)
+    d = StreamDecoder(confirm=confirm)
+    items = feed(d, sim.stream(2100), 26) + d.end_of_stream()
+    assert [(i.FRAME, i.raw) for i in items if isinstance(i, Frame)] == _kinds(sim, 2100)
+    changes = [i for i in items if isinstance(i, SourceChanged)]
+    assert [(c.old, c.new, c.offset) for c in changes] == [
+        ("rc", "oi", 600 * 26), ("oi", "rc", 1200 * 26), ("rc", "oi", 1500 * 26),
+        ("oi", "rc", 1800 * 26)]
+    assert d.stats.mode_changes == 4 and d.mode_changed_at == 1800 * 26
+    check_accounting(d)
+
+
+def test_a_layout_change_holds_packets_until_proven() -> None:
+    sim = Simulator(jumper=((30, "oi"),))
+    d = StreamDecoder()
+    out = feed(d, sim.stream(30), 26)
+    assert len(frames_of(out)) == 30
+    out = feed(d, b"".join(sim.packet(i) for i in range(30, 35)), 26)
+    assert frames_of(out) == [] and d.held == 5  # the type stopped rotating: not yet OI
+    check_accounting(d)
+    out = d.receive_data(sim.packet(35))
+    assert [f.FRAME for f in out if isinstance(f, Frame)] == ["oi"] * 6
+
+
+def test_confirm_drops_the_packet_that_lost_a_byte() -> None:
+    packets = [RC.packet(i) for i in range(30)]
+    data = b"".join(packets[:10]) + packets[10][:20] + packets[10][21:] + b"".join(packets[11:])
+    assert decode_all(data) != packets[:10] + packets[11:]  # the live path emits it shifted
+    d = StreamDecoder(confirm=True)
+    got = frames_of(feed(d, data, 7) + d.end_of_stream())
+    assert got == packets[:10] + packets[11:]
+    check_accounting(d)
+
+
+def test_confirm_keeps_a_packet_whose_successor_is_damaged() -> None:
+    packets = [OI.packet(i) for i in range(30)]
+    hurt = bytearray(packets[11])
+    del hurt[6]  # lost before its control bytes: the marker is still where it was due
+    data = b"".join(packets[:11]) + bytes(hurt) + b"".join(packets[12:])
+    d = StreamDecoder(confirm=True)
+    got = frames_of(feed(d, data, 26) + d.end_of_stream())
+    assert got == packets[:11] + packets[12:]
+
+
+def test_confirm_waits_for_the_next_marker_then_emits() -> None:
+    d = StreamDecoder(source="rc", confirm=True)
+    feed(d, RC.stream(10), 26)
+    nxt = RC.packet(10)
+    assert frames_of(d.receive_data(nxt)) == [RC.packet(9)]
+    assert frames_of(d.receive_data(RC.packet(11)[:11])) == []
+    assert frames_of(d.receive_data(RC.packet(11)[11:12])) == [nxt]  # its 12th byte: CTRL_C
+    assert frames_of(d.receive_data(RC.packet(11)[12:])) == []
+    assert frames_of(d.end_of_stream()) == [RC.packet(11)]  # nothing follows to contradict it
+
+
+def test_health_from_an_older_gateway_reads_without_the_mode_fields() -> None:
+    from conftest import load_vectors
+
+    from ifi_client.protocol.messages import health_from_dict
+
+    message = load_vectors("health")[0]["message"]
+    assert message["mode_changes"] == 2 and message["phase_undecided"] is False
+    old = {k: v for k, v in message.items()
+           if k not in ("mode_changes", "mode_changed_ns", "phase_undecided")}
+    h = health_from_dict(old)
+    assert (h.mode_changes, h.mode_changed_ns, h.phase_undecided) == (0, 0, False)
+    assert health_from_dict(message).mode_changes == 2
+
+
+def test_memory_stays_bounded_while_phases_are_undecided() -> None:
+    idle = Simulator(source="oi", packet_numbers="constant").packet(0)
+    d = StreamDecoder()
+    for _ in range(600):
+        d.receive_data(idle)
+        # what backfill keeps behind the candidate, plus the longest comparison ahead of it
+        assert len(d._buf) <= BACKFILL_BYTES + RIVAL_WINDOW + (MAX_RIVAL_PACKETS + 1) * 26
+    assert d.phase_undecided and d.stats.packets_total == 0
+    check_accounting(d)

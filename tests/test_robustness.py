@@ -61,3 +61,103 @@ def test_heavy_damage_still_never_duplicates() -> None:
 def test_clean_stream_is_perfect() -> None:
     recall, false, dups, damaged = score("rc", Faults(), seed=3)
     assert (recall, false, dups, damaged) == (1.0, 0, 0, 0)
+
+
+# -- issue 8: what `decode` gives on the streams that once gave nothing, and on noisy ones -----
+
+TARGET_FAULTS = Faults(noise=0.01, drop=0.005, flip=0.005, marker=0.003)
+
+
+def decode_capture(tmp_path, data: bytes) -> list:
+    from ifi_client.tools.decode import decode_file
+
+    cap = tmp_path / "cap.bin"
+    cap.write_bytes(data)
+    frames: list = []
+    decode_file(str(cap), frames.append)  # what `ifi-gateway decode` does: boundaries confirmed
+    return frames
+
+
+@pytest.mark.parametrize("source", ["rc", "oi"])
+@pytest.mark.parametrize("seed", [11, 12])
+def test_decode_meets_the_noisy_targets(tmp_path, source: str, seed: int) -> None:
+    sent = sent_packets(source, seed)
+    inj = FaultInjector(TARGET_FAULTS, seed=seed)
+    frames = decode_capture(tmp_path, b"".join(inj.apply(p) for p in sent))
+    got = [f.raw for f in frames]
+    intact = set(inj.intact)
+    assert len(intact & set(got)) / len(intact) >= 0.999
+    assert len(got) == len(set(got))
+    # A flipped data bit cannot be seen without a checksum: those are counted apart.
+    false = [g for g in got if g not in set(sent) and g not in set(inj.flipped)]
+    assert len(false) <= 0.001 * len(got), len(false)
+
+
+TABLE = {
+    "packet-number-constant": Simulator(packet_numbers="constant"),
+    "packet-number-counting-down": Simulator(packet_numbers="decrement"),
+    "packet-number-shared-by-triplet": Simulator(packet_numbers="shared-by-triplet"),
+    "packet-number-random": Simulator(packet_numbers="random"),
+    "oi-ports-3-4-unplugged-packet-number-constant": Simulator(source="oi",
+                                                               packet_numbers="constant"),
+    "jumper-rc-then-oi-for-600-then-rc": Simulator(jumper=((600, "oi"), (1200, "rc"))),
+}
+
+
+@pytest.mark.parametrize("name", TABLE)
+def test_the_streams_that_once_gave_nothing(tmp_path, name: str) -> None:
+    from ifi_client.protocol.packet import decode_packet
+
+    sim = TABLE[name]
+    count = 1800 if name.startswith("jumper") else 2000
+    sent = [sim.packet(i) for i in range(count)]
+    frames = decode_capture(tmp_path, b"".join(sent))
+    kinds = {}
+    for i, raw in enumerate(sent):
+        frame = decode_packet(raw, sim.mode_at(i) == "oi")
+        assert frame is not None
+        kinds[raw] = frame.FRAME
+    assert [f.raw for f in frames] == sent  # every one, once, in order
+    assert all(f.FRAME == kinds[f.raw] for f in frames)  # under its true kind
+
+
+@pytest.mark.e2e
+def test_serve_confirm_publishes_only_confirmed_boundaries(tmp_path) -> None:
+    import time
+
+    import zenoh
+    from gwutil import (
+        Collector,
+        GatewayProc,
+        client,
+        free_port,
+        router_config,
+        serve_args,
+        wait_for,
+    )
+
+    packets = [Simulator().packet(i) for i in range(60)]
+    # Packet 20 loses a byte after its control bytes: the live path cannot see it in time.
+    damaged = b"".join(packets[:20]) + packets[20][:17] + packets[20][18:] + b"".join(
+        packets[21:])
+    capture = tmp_path / "lost-byte.bin"
+    capture.write_bytes(damaged)
+    port = free_port()
+    router = zenoh.open(router_config(port))
+    gw = None
+    try:
+        with client(port) as c:
+            got = Collector()
+            c.subscribe("*", callback=got, history=False)
+            time.sleep(0.3)
+            gw = GatewayProc(serve_args("--replay", str(capture), "--confirm", "--speed", "4",
+                                        connect=port), tmp_path / "gw.log")
+            wait_for(lambda: len(got.frames()) >= 59, timeout=30, what="59 frames")
+            h = wait_for(lambda: (x := c.health("test-gw")) is not None
+                         and x.source_state == "finished" and x, what="health: finished")
+            assert [f.raw for f in got.frames()] == packets[:20] + packets[21:]
+            assert h.mode_changes == 0 and h.phase_undecided is False
+    finally:
+        if gw is not None:
+            gw.stop()
+        router.close()

@@ -308,6 +308,15 @@ pub struct Health {
     /// Absent from older gateways' health.
     #[serde(default)]
     pub recording_error: String,
+    /// Layout changes (the jumper moved) since start; absent from older gateways.
+    #[serde(default)]
+    pub mode_changes: u64,
+    /// Receive time of the first packet in the new layout, 0 if it never changed.
+    #[serde(default)]
+    pub mode_changed_ns: u64,
+    /// Rival phases the data has not told apart: nothing is published from them.
+    #[serde(default)]
+    pub phase_undecided: bool,
 }
 
 /// Any decoded frame.

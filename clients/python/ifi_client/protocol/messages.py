@@ -321,6 +321,10 @@ class Health:
     extra: dict[str, Any] = field(default_factory=dict)
     #: Why recording stopped (disk full, file removed, permission), or "" while it works.
     recording_error: str = ""
+    # The decoder's mode and phase (optional on the wire: older gateways do not send them).
+    mode_changes: int = 0  # layout changes (the jumper moved) since start
+    mode_changed_ns: int = 0  # receive time of the first packet in the new layout, 0: never
+    phase_undecided: bool = False  # rival phases equally valid: nothing published from them
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -476,7 +480,7 @@ def raw_from_dict(d: dict[str, Any]) -> RawPacket:
 
 
 #: Health fields appended after the first release: an older gateway does not send them.
-_HEALTH_OPTIONAL = {"recording_error"}
+_HEALTH_OPTIONAL = {"recording_error", "mode_changes", "mode_changed_ns", "phase_undecided"}
 
 
 def health_from_dict(d: dict[str, Any]) -> Health:
@@ -484,6 +488,8 @@ def health_from_dict(d: dict[str, Any]) -> Health:
     so an older client reads a newer gateway's health."""
     args = {}
     for f in fields(Health):
+        if f.name not in d and f.name in _HEALTH_OPTIONAL:
+            continue
         if f.name not in d:
             if f.name in _HEALTH_OPTIONAL:
                 continue

@@ -6,6 +6,7 @@ with ``json_line``.
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -22,17 +23,16 @@ EXIT_SKIPPED = 1  # decoded, but damaged records were skipped, or no packet was 
 def decode_file(path: str, on_frame: Callable[[Frame], object],
                 source: SourceMode | str = SourceMode.AUTO,
                 battery_scale: float = DEFAULT_BATTERY_SCALE,
+                confirm: bool = True,
                 damage: list[Damage] | None = None) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
-    decoder's sync, as it did live. Damaged records are skipped and listed in ``damage``.
-    Raises CaptureError for a file that cannot be read."""
-    decoder = StreamDecoder(source=source, battery_scale=battery_scale)
+    decoder's sync, as it did live. Nothing waits on a file, so by default each packet's
+    boundary is confirmed before it is emitted (``confirm``): a packet that lost a byte is
+    dropped, not written with shifted fields. Damaged records are skipped and listed in
+    ``damage``. Raises CaptureError for a file that cannot be read."""
+    decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm)
     for t, data in read_chunks(path, damage):
-        if damage and isinstance(data, bytes) and damage[-1].resumed_at is not None \
-                and not getattr(damage[-1], "_reset", False):
-            pass
-
         items = decoder.reset() if isinstance(data, Reset) else decoder.receive_data(data, t)
         for item in items:
             if isinstance(item, Frame):
@@ -57,16 +57,25 @@ def problems(path: str, stats: DecoderStats, damage: list[Damage]) -> tuple[list
     return lines, code
 
 
+def add_confirm_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-confirm", dest="confirm", action="store_false",
+                        help="emit each packet on its 26th byte as the live path does, without "
+                             "waiting for the next marker to confirm its boundary")
+
+
 def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
     kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
     return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
             f"mode {mode or 'undetected'}; discarded {stats.bytes_discarded} bytes; "
             f"resyncs {stats.resyncs}; rejected candidates {stats.candidates_rejected}; "
-            f"team changes {stats.team_changes}")
+            f"team changes {stats.team_changes}"
+            + (f"; mode changes {stats.mode_changes}" if stats.mode_changes else "")
+            + (f"; undecided phases {stats.phases_undecided}" if stats.phases_undecided else ""))
 
 
 def write_jsonl(path: str, output: str | None, source: SourceMode | str,
-                battery_scale: float, damage: list[Damage] | None = None) -> StreamDecoder:
+                battery_scale: float, confirm: bool = True,
+                damage: list[Damage] | None = None) -> StreamDecoder:
     """Decode ``path`` to JSON lines in ``output`` (stdout when None)."""
     try:
         out = open(output, "wb") if output else sys.stdout.buffer
@@ -74,7 +83,7 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
         raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     try:
         return decode_file(path, lambda f: out.write(json_line(f) + b"\n"), source,
-                           battery_scale, damage)
+                           battery_scale, confirm, damage)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     finally:
@@ -93,9 +102,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
     damage: list[Damage] = []
+    add_confirm_argument(ap)
     try:
         args = ap.parse_args(argv)
-        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale, damage)
+        decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
+                              args.confirm, damage)
     except UsageError as e:
         print(f"ifi-decode: error: {e}", file=sys.stderr)
         return EXIT_USAGE

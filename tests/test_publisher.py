@@ -8,7 +8,7 @@ import time
 
 import pytest
 import zenoh
-from gwutil import ep, free_port, wait_for
+from gwutil import ep, free_port, wait_for, wait_matching
 
 from gateway.publisher import Publisher
 from ifi_client.client.session import SessionOptions
@@ -38,7 +38,7 @@ def test_first_put_arrives_exactly_once_and_latest_answers_queries() -> None:
     got: list = []
     sub = _listener(port, got)
     try:
-        time.sleep(0.5)
+        wait_matching(pub.session, "t/1/status")  # the listener's declaration has arrived
         pub.put("t/1/status", b"one")
         pub.put("t/1/legacy", b"two")
         wait_for(lambda: len(got) >= 2, what="two samples")
@@ -60,7 +60,8 @@ def test_values_from_before_the_session_opened_are_published_once_it_does() -> N
     got: list = []
     sub = _listener(port, got)
     try:
-        time.sleep(0.5)
+        wait_for(lambda: pub.session is not None, what="the session")
+        wait_matching(pub.session, "t/1/legacy")
         pub.put("t/1/legacy", b"now")
         wait_for(lambda: len(got) >= 2, what="warm-up and the new sample")
         time.sleep(0.3)

@@ -9,7 +9,6 @@ import itertools
 import os
 import signal
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from gwutil import (
     Pty,
     client,
     free_port,
+    reached_gateway,
     router_config,
     serve_args,
     wait_for,
@@ -152,7 +152,7 @@ def test_a_replug_keeps_the_bytes_waiting_at_reopen(tmp_path, router) -> None:
             got = Collector()
             c.subscribe("*", team=1234, callback=got, history=False)
             wait_for(lambda: "test-gw" in c.gateways(timeout=0.5), timeout=15, what="gateway")
-            time.sleep(0.3)
+            reached_gateway(c)
             pty.write_paced([SIM.packet(i) for i in range(30)], rate_hz=200)
             wait_for(lambda: len(got) >= 30, what="first 30 frames")
             for _ in range(5):  # five replugs, each with packets waiting before the reopen

@@ -123,7 +123,6 @@ def test_the_streams_that_once_gave_nothing(tmp_path, name: str) -> None:
 
 @pytest.mark.e2e
 def test_serve_confirm_publishes_only_confirmed_boundaries(tmp_path) -> None:
-    import time
 
     import zenoh
     from gwutil import (
@@ -148,8 +147,7 @@ def test_serve_confirm_publishes_only_confirmed_boundaries(tmp_path) -> None:
     try:
         with client(port) as c:
             got = Collector()
-            c.subscribe("*", callback=got, history=False)
-            time.sleep(0.3)
+            c.subscribe("*", callback=got, history=False)  # a replay waits for a subscriber
             gw = GatewayProc(serve_args("--replay", str(capture), "--confirm", "--speed", "4",
                                         connect=port), tmp_path / "gw.log")
             wait_for(lambda: len(got.frames()) >= 59, timeout=30, what="59 frames")

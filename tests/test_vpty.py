@@ -13,7 +13,17 @@ from pathlib import Path
 import pytest
 import serial
 import zenoh
-from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
+from gwutil import (
+    ENV,
+    Collector,
+    GatewayProc,
+    client,
+    ep,
+    free_port,
+    router_config,
+    wait_for,
+    wait_matching,
+)
 
 from ifi_client.protocol.messages import Frame, RawPacket
 from ifi_client.protocol.packet import decode_packet
@@ -40,7 +50,7 @@ def test_legacy_program_reads_the_published_packets_in_order(tmp_path: Path) -> 
         with client(port) as c:
             other = Collector()  # another tool subscribed at the same time
             c.subscribe("raw", callback=other, history=False)
-            time.sleep(0.5)
+            wait_matching(router, "ifi/1234/raw")  # declared before the replay starts
             inj = FaultInjector(Faults(noise=0.05), seed=3)
             capture = tmp_path / "cap.bin"
             capture.write_bytes(b"".join(inj.apply(Simulator().packet(i)) for i in range(120)))

@@ -78,17 +78,21 @@ def test_dashboard_shows_published_values_alarms_and_stale(tmp_path, browser) ->
             def shown(elem_id: str) -> str:
                 return browser.find_element(By.ID, elem_id).text
 
-            volts = {f"{f.main_battery_volts:.2f}" for f in got.frames()
-                     if isinstance(f, StatusFrame)}
+            def recent(kind: type, n: int = 6) -> list:
+                return [f for f in got.frames() if isinstance(f, kind)][-n:]
+
             for _ in range(5):
+                # What the page shows now must be what was published just now: one of the
+                # last few messages of its kind (~0.5 s at the simulator's rate) around the
+                # moment it was read, not any value the run ever published.
+                before_s, before_l = recent(StatusFrame), recent(LegacyFrame)
                 v = shown("main-volts")
-                volts |= {f"{f.main_battery_volts:.2f}" for f in got.frames()
-                          if isinstance(f, StatusFrame)}
-                assert v in volts, (v, sorted(volts)[-5:])
                 pwm1 = browser.find_element(By.CSS_SELECTOR, "#pwm-1 .value").text
-                assert int(pwm1) in {f.pwm[0] for f in got.frames()
-                                     if isinstance(f, LegacyFrame)}
-                time.sleep(0.3)
+                now_s = before_s + recent(StatusFrame)
+                now_l = before_l + recent(LegacyFrame)
+                assert v in {f"{f.main_battery_volts:.2f}" for f in now_s}, (v, now_s[-1:])
+                assert int(pwm1) in {f.pwm[0] for f in now_l}, (pwm1, now_l[-1:])
+                time.sleep(0.3)  # five moments spread over the run
             wait_for(lambda: shown("gw-name") == "web-gw", what="the link panel")
             assert shown("gw-mode") == "rc"
             # The simulator sags the battery below 11 V about 5 s after it starts.

@@ -18,16 +18,16 @@ from ifi_client.protocol.recording import CaptureError, Damage
 from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import SOURCES
 from ifi_client.tools.args import (
-    EXIT_USAGE,
     OneLineParser,
     UsageError,
     int_range,
     positive_float,
+    run,
 )
 from ifi_client.tools.decode import (
     add_confirm_argument,
     decode_file,
-    problems,
+    report,
     summary,
     write_jsonl,
 )
@@ -88,13 +88,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _report(args: argparse.Namespace, decoder: Any, damage: list[Damage]) -> int:
-    lines, code = problems(args.file, decoder.stats, damage)
-    for line in lines:
-        print(f"ifi-gateway: {line}", file=sys.stderr)
-    return code
-
-
 def cmd_decode(args: argparse.Namespace) -> int:
     if args.format == "jsonl" and args.accept:
         from gateway.capture_cmd import accept_capture
@@ -110,9 +103,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
     if args.format == "jsonl" and team_map is None:
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
                               args.confirm, damage)
-        if not args.quiet:
-            print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-        return _report(args, decoder, damage)
+        return report("ifi-gateway", args.file, decoder, damage, args.quiet)
     from gateway import export
 
     stem = args.output or os.path.splitext(os.path.basename(args.file.rstrip("/")))[0]
@@ -148,7 +139,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
         paths = [p for w in writers for p in w.paths]
         if paths:
             print("wrote " + ", ".join(paths), file=sys.stderr)
-    return _report(args, decoder, damage)
+    return report("ifi-gateway", args.file, decoder, damage, quiet=True)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -185,27 +176,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-        if args.command == "decode":
-            return cmd_decode(args)
-        if args.command == "simulate":
-            return cmd_simulate(args)
-        if args.command == "inspect":
-            return cmd_inspect(args)
-        if args.command == "capture":
-            return cmd_capture(args)
-        return cmd_serve(args)
-    except UsageError as e:
-        print(f"ifi-gateway: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except BrokenPipeError:
-        # `ifi-gateway decode x | head`: the reader left; that is not an error.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except KeyboardInterrupt:
-        return 130
 
+    def dispatch() -> int:
+        args = parser.parse_args(argv)
+        commands = {"decode": cmd_decode, "simulate": cmd_simulate, "inspect": cmd_inspect,
+                    "capture": cmd_capture}
+        return commands.get(args.command, cmd_serve)(args)
+
+    return run("ifi-gateway", dispatch)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -4,6 +4,7 @@ argument types that name the bad value and what is expected."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
@@ -51,12 +52,18 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def run(prog: str, main: Callable[[], int]) -> int:
-    """Run a tool's main: a UsageError is one line on stderr and exit 2, never a traceback."""
+    """Run a tool's main: a UsageError is one line on stderr and exit 2, never a traceback;
+    a reader that left (``tool | head``) is not an error; Ctrl-C is exit 130."""
     try:
         return main()
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        return 130
 
 
 def int_range(lo: int, hi: int, what: str) -> Callable[[str], int]:

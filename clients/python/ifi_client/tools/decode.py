@@ -7,7 +7,6 @@ with ``json_line``.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -15,7 +14,7 @@ from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
 from ifi_client.protocol.recording import CaptureError, Damage, Reset, read_chunks
 from ifi_client.protocol.stream import SOURCES, DecoderStats, StreamDecoder
-from ifi_client.tools.args import EXIT_USAGE, OneLineParser, UsageError, positive_float
+from ifi_client.tools.args import OneLineParser, UsageError, positive_float, run
 
 EXIT_SKIPPED = 1  # decoded, but damaged records were skipped, or no packet was found
 
@@ -63,6 +62,18 @@ def add_confirm_argument(parser: argparse.ArgumentParser) -> None:
                              "waiting for the next marker to confirm its boundary")
 
 
+def report(prog: str, path: str, decoder: StreamDecoder, damage: list[Damage],
+           quiet: bool) -> int:
+    """The summary (unless ``quiet``) and what must be heard even with ``-q``, on stderr;
+    returns the exit code."""
+    if not quiet:
+        print(summary(decoder.stats, decoder.detected), file=sys.stderr)
+    lines, code = problems(path, decoder.stats, damage)
+    for line in lines:
+        print(f"{prog}: {line}", file=sys.stderr)
+    return code
+
+
 def summary(stats: DecoderStats, mode: SourceMode | None) -> str:
     kinds = ", ".join(f"{k} {v}" for k, v in stats.packets.items() if v)
     return (f"{stats.packets_total} packets ({kinds or 'none'}) from {stats.bytes_in} bytes; "
@@ -101,27 +112,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--battery-scale", type=positive_float, default=DEFAULT_BATTERY_SCALE,
                     metavar="VOLTS", help="volts per battery count (default IFI's 15.64/256)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
-    damage: list[Damage] = []
     add_confirm_argument(ap)
-    try:
+
+    def decode() -> int:
         args = ap.parse_args(argv)
+        damage: list[Damage] = []
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
                               args.confirm, damage)
-    except UsageError as e:
-        print(f"ifi-decode: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except BrokenPipeError:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    if not args.quiet:
-        print(summary(decoder.stats, decoder.detected), file=sys.stderr)
-    lines, code = problems(args.file, decoder.stats, damage)
-    for line in lines:
-        print(f"ifi-decode: {line}", file=sys.stderr)
-    return code
+        return report("ifi-decode", args.file, decoder, damage, args.quiet)
 
+    return run("ifi-decode", decode)
 
 if __name__ == "__main__":
     sys.exit(main())

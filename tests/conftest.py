@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,3 +41,18 @@ def chunk_sizes(data: bytes) -> Iterable[int]:
     yield from range(1, 61)
     yield from (97, 255, 1024)
     yield len(data)
+
+
+@pytest.fixture
+def router() -> Iterator[int]:
+    """A Zenoh router hosted in this process on a free loopback port (the port is yielded);
+    gateways and subscribers connect to it."""
+    import zenoh
+    from gwutil import free_port, router_config
+
+    port = free_port()
+    session = zenoh.open(router_config(port))
+    try:
+        yield port
+    finally:
+        session.close()

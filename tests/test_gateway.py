@@ -15,7 +15,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import zenoh
 from gwutil import (
     ENV,
     Collector,
@@ -26,7 +25,6 @@ from gwutil import (
     ep,
     free_port,
     reached_gateway,
-    router_config,
     serve_args,
     wait_for,
     without_time,
@@ -40,17 +38,6 @@ from ifi_client.protocol.stream import StreamDecoder
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
 SIM = Simulator(source="rc", team=1234)
-
-
-@pytest.fixture
-def router() -> Iterator[int]:
-    """A Zenoh router hosted in this process; gateways and subscribers connect to it."""
-    port = free_port()
-    session = zenoh.open(router_config(port))
-    try:
-        yield port
-    finally:
-        session.close()
 
 
 @pytest.fixture

@@ -13,15 +13,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import zenoh
 from gwutil import (
     Collector,
     GatewayProc,
     Pty,
     client,
-    free_port,
     reached_gateway,
-    router_config,
     serve_args,
     wait_for,
 )
@@ -32,16 +29,6 @@ from ifi_client.protocol.simulator import Simulator
 pytestmark = pytest.mark.e2e
 
 SIM = Simulator(source="rc", team=1234)
-
-
-@pytest.fixture
-def router() -> Iterator[int]:
-    port = free_port()
-    session = zenoh.open(router_config(port))
-    try:
-        yield port
-    finally:
-        session.close()
 
 
 @pytest.fixture
@@ -169,3 +156,42 @@ def test_a_replug_keeps_the_bytes_waiting_at_reopen(tmp_path, router) -> None:
             assert [f.packet_number for f in frames] == [i % 256 for i in range(180)]
     finally:
         gw.stop()
+
+
+def test_sigkill_while_recording_loses_at_most_the_last_flush(tmp_path: Path, router: int
+                                                              ) -> None:
+    """A held row: the gateway killed outright (power cut, OOM killer) loses only what was
+    read since its last flush (every 0.5 s), and the file decodes."""
+    import time
+
+    from ifi_client.protocol.recording import read_chunks
+    from ifi_client.protocol.stream import StreamDecoder
+
+    rec = tmp_path / "rec"
+    pty = Pty()
+    gw = GatewayProc(serve_args("--serial", pty.device, "--record", str(rec), connect=router),
+                     tmp_path / "gateway.log")
+    try:
+        with client(router) as c:
+            wait_for(lambda: "test-gw" in c.gateways(timeout=0.5), timeout=15, what="gateway")
+        sent: list[tuple[float, bytes]] = []
+        t = time.monotonic()
+        for i in range(80):  # two seconds at the real rate
+            packet = SIM.packet(i)
+            pty.write(packet)
+            sent.append((time.monotonic(), packet))
+            t += 1 / 40
+            time.sleep(max(0.0, t - time.monotonic()))
+        killed = time.monotonic()
+        gw.proc.kill()
+        gw.proc.wait(timeout=10)
+    finally:
+        gw.stop()
+    recorded = b"".join(d for _, d in read_chunks(rec) if isinstance(d, bytes))
+    everything = b"".join(p for _, p in sent)
+    # At most 0.5 s since the last flush; another 0.5 s allowed for a loaded machine.
+    must = b"".join(p for when, p in sent if when < killed - 1.0)
+    assert recorded == everything[:len(recorded)] and len(recorded) >= len(must)
+    d = StreamDecoder()
+    frames = [f for f in d.receive_data(recorded) + d.end_of_stream() if hasattr(f, "FRAME")]
+    assert len(frames) >= len(must) // 26

@@ -29,7 +29,6 @@ from gwutil import (
     client,
     ep,
     free_port,
-    router_config,
     serve_args,
     wait_for,
 )
@@ -119,16 +118,6 @@ def test_consistent_forgery_passes_the_checks() -> None:
 
 
 # -- attacks on a live gateway ----------------------------------------------------------------
-
-
-@pytest.fixture
-def router() -> Iterator[int]:
-    port = free_port()
-    session = zenoh.open(router_config(port))
-    try:
-        yield port
-    finally:
-        session.close()
 
 
 @pytest.fixture

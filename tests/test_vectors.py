@@ -205,3 +205,13 @@ def test_a_valid_frame_in_another_encoding_takes_the_long_check_and_passes(
     other = msgpack.packb(dict(reversed(list(d.items()))), use_bin_type=True)
     assert other != payload and _as_the_gateway_sent_it(other, unpack(other), kind) is None
     assert decode_message(other, kind) == decode_message(payload, kind)
+
+
+@pytest.mark.parametrize(("kind", "bound"), [("health", 16384), ("status", 2048), ("raw", 256)])
+def test_a_payload_nested_as_deep_as_its_bound_allows_is_refused(kind: str, bound: int) -> None:
+    """One byte a level ({"extra": {"a": [[[...]]]}}), just inside the size bound: refused as
+    a MessageError, never a RecursionError (the Rust twin is in tests/vectors.rs)."""
+    head = bytes([0x81, 0xa5]) + b"extra" + bytes([0x81, 0xa1]) + b"a"
+    payload = head + bytes([0x91]) * (bound - len(head) - 1) + bytes([0xc0])
+    with pytest.raises(MessageError):
+        decode_message(payload, kind)

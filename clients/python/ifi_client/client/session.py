@@ -97,7 +97,7 @@ class SessionOptions:
                 conf.insert_json5("timestamping/enabled", "true")
         except zenoh.ZError as e:
             raise SessionConfigError(f"bad session option: {_one_line(str(e))}") from None
-        if not self.config_file and not self.connect and self.effective_mode == "client":
+        if self.mode == "client" and not self.connect and not self.config_file:
             raise SessionConfigError("--mode client needs a router's address: add --connect "
                                      "tcp/HOST:7447 (the gateway's or zenohd's --listen)")
         return conf

@@ -48,3 +48,13 @@ def test_the_mode_comes_from_a_config_file_when_no_option_gives_it(tmp_path) -> 
     options.to_config()  # a client whose file names its router needs no --connect
     assert SessionOptions(mode="router", config_file=str(conf)).effective_mode == "router"
     assert SessionOptions().effective_mode == "peer"
+
+
+def test_every_session_turns_zenoh_shared_memory_off(tmp_path) -> None:
+    # Its handoff reactor wakes a session 20 times a second while any peer is connected.
+    from ifi_client.client.session import SHM_KEY, SessionOptions
+
+    assert SessionOptions().to_config().get_json(SHM_KEY) == "false"
+    conf = tmp_path / "z.json5"
+    conf.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } }')
+    assert SessionOptions(config_file=str(conf)).to_config().get_json(SHM_KEY) == "false"

@@ -60,6 +60,13 @@ def _check_port(flag: str, endpoint: str) -> None:
                                  f"as in {proto}/192.168.1.10:7447")
 
 
+# Zenoh's shared-memory transport wakes a session 20 times a second for as long as another
+# session is connected (its handoff reactor): most of an idle gateway's CPU. Telemetry
+# payloads are far below its size threshold and never use it, so every session here turns it
+# off.
+SHM_KEY = "transport/shared_memory/enabled"
+
+
 @dataclass
 class SessionOptions:
     mode: str | None = None  # None: the config file's, else "peer"
@@ -95,6 +102,8 @@ class SessionOptions:
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
             if self.timestamping:
                 conf.insert_json5("timestamping/enabled", "true")
+            if conf.get_json(SHM_KEY) == "true":
+                conf.insert_json5(SHM_KEY, "false")
         except zenoh.ZError as e:
             raise SessionConfigError(f"bad session option: {_one_line(str(e))}") from None
         if self.mode == "client" and not self.connect and not self.config_file:

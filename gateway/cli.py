@@ -113,9 +113,10 @@ def cmd_decode(args: argparse.Namespace) -> int:
         elif args.format == "csv":
             writers = []
             if args.csv_layout in ("both", "frames"):
-                writers.append(export.CsvFiles(stem, team_map))
+                writers.append(export.CsvFiles(stem, team_map, args.battery_scale))
             if args.csv_layout in ("both", "table"):
-                writers.append(export.AdvantageScopeCsv(f"{stem}-table.csv", team_map))
+                writers.append(export.AdvantageScopeCsv(f"{stem}-table.csv", team_map,
+                                                          battery_scale=args.battery_scale))
         elif args.format == "wpilog":
             writers = [export.WpilogFile(args.output or stem + ".wpilog", team_map)]
         else:

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import csv
 import importlib
+import io
 import json
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, BinaryIO
 
+from ifi_client.protocol import wire
 from ifi_client.protocol.fields import (
     BOOLEAN,
     DOUBLE,
@@ -28,7 +30,13 @@ from ifi_client.protocol.fields import (
     named_type,
     values,
 )
-from ifi_client.protocol.messages import Frame, RawPacket, json_dict, json_line
+from ifi_client.protocol.messages import (
+    DEFAULT_BATTERY_SCALE,
+    Frame,
+    RawPacket,
+    json_dict,
+    json_line,
+)
 from ifi_client.protocol.names import Entry, NamedValue, TeamMap
 from ifi_client.protocol.simulator import PACKET_PERIOD_S
 
@@ -63,58 +71,71 @@ def flatten(d: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# Positions (after the leading frame kind) of the cells that are not printed as they are.
-_FIX = {kind: tuple(i + 1 for i, (_, t) in enumerate(fs) if t in (BOOLEAN, RAW, INT_ARRAY))
-        for kind, fs in FIELDS.items()}
+def csv_cells(frame: Frame, team_map: TeamMap | None = None) -> list[Any]:
+    """One CSV row's cells the plain way, the flattened message then the named values: the
+    reference the table-driven rows (``wire.csv_encoder``) are held to."""
+    row = list(flatten(json_dict(frame)).values())
+    if team_map is not None:
+        row += [named_scalar(e, v) for e, v in team_map.pairs(frame)]
+    return row
 
 
-# The same for AdvantageScope's table (positions in FIELDS), booleans apart.
-_BOOLS = {kind: tuple(i for i, (_, t) in enumerate(fs) if t == BOOLEAN)
-          for kind, fs in FIELDS.items()}
-_OTHERS = {kind: tuple(i for i, (_, t) in enumerate(fs) if t in (RAW, INT_ARRAY))
-           for kind, fs in FIELDS.items()}
+def _csv_line(cells: list[Any], terminator: str = "") -> bytes:
+    out = io.StringIO()
+    csv.writer(out, lineterminator=terminator).writerow(cells)
+    return out.getvalue().encode()
 
 
 class CsvFiles:
     """One CSV file per frame type, opened on first use: ``<prefix>-<frame>.csv``. With a
-    map, the frame's named values follow its fields, as ``named/<group>/<name>`` columns."""
+    map, the frame's named values follow its fields, as ``named/<group>/<name>`` columns.
+    Rows come from ``wire``'s tables; the first of each file is checked against
+    ``csv_cells``."""
 
-    def __init__(self, prefix: str, team_map: TeamMap | None = None) -> None:
+    def __init__(self, prefix: str, team_map: TeamMap | None = None,
+                 battery_scale: float = DEFAULT_BATTERY_SCALE) -> None:
         self.prefix = prefix
         self.team_map = team_map
-        self._files: dict[str, tuple[TextIO, csv.DictWriter]] = {}
+        self.battery_scale = battery_scale
+        self._files: dict[str, tuple[BinaryIO, wire.Encoder]] = {}
+        self._named_cells: dict[int, bytes] = {}
 
     @property
     def paths(self) -> list[str]:
-        return [f.name for f, _ in self._files.values()]
+        return [str(f.name) for f, _ in self._files.values()]
 
     def write(self, frame: Frame) -> None:
         entry = self._files.get(frame.FRAME)
         if entry is None:
-            row = flatten(json_dict(frame))
-            if self.team_map is not None:
-                for e, v in self.team_map.pairs(frame):
-                    row[f"named/{e.key}"] = named_scalar(e, v)
-            fh = open(f"{self.prefix}-{frame.FRAME}.csv", "w", newline="")
-            writer = csv.writer(fh, lineterminator="\r\n")
-            writer.writerow(list(row))
-            entry = self._files[frame.FRAME] = (fh, writer)
-            fast = self._row(frame)
-            # The fast row must be the flattened message's, cell for cell.
-            assert [str(c) for c in fast] == [str(c) for c in row.values()], frame.FRAME
-        entry[1].writerow(self._row(frame))
+            entry = self._open(frame)
+        fh, encode = entry
+        fh.write(self._line(frame, encode))
 
-    def _row(self, frame: Frame) -> list[Any]:
-        """``flatten(json_dict(frame))``'s values (plus named values) from ``fields.values``:
-        booleans as 0/1, breakers space separated, the packet in hex."""
-        row: list[Any] = [frame.FRAME, *values(frame)]
-        for i in _FIX[frame.FRAME]:
-            v = row[i]
-            row[i] = int(v) if v is True or v is False else (
-                v.hex() if isinstance(v, bytes) else " ".join(map(str, v)))
+    def _line(self, frame: Frame, encode: wire.Encoder) -> bytes:
+        line = encode(frame.raw, frame.seq, frame.rx_time_ns)
         if self.team_map is not None:
-            row.extend(named_scalar(e, v) for e, v in self.team_map.pairs(frame))
-        return row
+            cells = self._named_cells
+            for e, v in self.team_map.pairs(frame):
+                # The map keeps each NamedValue it made, so its id names it for good.
+                text = cells.get(id(v))
+                if text is None:
+                    text = cells[id(v)] = b"," + _csv_line([named_scalar(e, v)])
+                line += text
+        return line + b"\r\n"
+
+    def _open(self, frame: Frame) -> tuple[BinaryIO, wire.Encoder]:
+        header = list(flatten(json_dict(frame)))
+        if self.team_map is not None:
+            header += [f"named/{e.key}" for e, _ in self.team_map.pairs(frame)]
+        encode = wire.csv_encoder(frame.FRAME, self.battery_scale)
+        want = _csv_line(csv_cells(frame, self.team_map), "\r\n")
+        if self._line(frame, encode) != want:
+            raise ExportError(f"{frame.FRAME}: the CSV row does not match the message (is the "
+                              f"battery scale the one it was decoded with?)")
+        fh = open(f"{self.prefix}-{frame.FRAME}.csv", "wb")
+        fh.write(_csv_line(header, "\r\n"))
+        self._files[frame.FRAME] = (fh, encode)
+        return fh, encode
 
     def close(self) -> None:
         for fh, _ in self._files.values():
@@ -385,44 +406,48 @@ class AdvantageScopeCsv:
     separated.
 
     Columns appear as frame kinds do, so rows go to a temporary file first and the header is
-    written at the end; a block of columns is formatted once per packet, not cell by cell."""
+    written at the end; a block of columns is one ``wire`` table row per packet."""
 
-    def __init__(self, path: str, team_map: TeamMap | None = None, prefix: str = "ifi") -> None:
+    def __init__(self, path: str, team_map: TeamMap | None = None, prefix: str = "ifi",
+                 battery_scale: float = DEFAULT_BATTERY_SCALE) -> None:
         self.path = path
         self.team_map = team_map
         self.prefix = prefix
+        self.battery_scale = battery_scale
         self.rows = 0
         try:
-            self._body = tempfile.TemporaryFile("w+", newline="",
-                                                dir=os.path.dirname(path) or ".")
+            self._body = tempfile.TemporaryFile("w+b", dir=os.path.dirname(path) or ".")
         except OSError as e:
             raise ExportError(f"cannot write {path}: {e.strerror}") from None
         self._columns: list[str] = []
-        self._blocks: dict[tuple[int, str], int] = {}  # -> index in _cells
-        self._cells: list[str] = []  # each block's latest row segment
+        self._blocks: dict[tuple[int, str], tuple[int, wire.Encoder | None]] = {}
+        self._cells: list[bytes] = []  # each block's latest row segment
         self._named_slots: dict[tuple[int, str], list[int]] = {}
-        self._texts: dict[int, str] = {}
+        self._texts: dict[int, bytes] = {}
 
-    def _block(self, key: tuple[int, str], names: list[str]) -> int:
-        i = self._blocks.get(key)
-        if i is None:
-            i = self._blocks[key] = len(self._cells)
+    def _block(self, key: tuple[int, str], names: list[str],
+               encode: wire.Encoder | None = None) -> int:
+        entry = self._blocks.get(key)
+        if entry is None:
+            entry = self._blocks[key] = (len(self._cells), encode)
             self._columns.extend(names)
-            self._cells.append(",".join([""] * len(names)))
-        return i
+            self._cells.append(b"," * (len(names) - 1))
+        return entry[0]
 
     def write(self, frame: Frame) -> None:
         kind = frame.FRAME
-        base = topic_base(self.prefix, frame.team, kind)
-        i = self._blocks.get((frame.team, kind))
-        if i is None:
-            i = self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]])
-        cells = list(map(str, vals := values(frame)))
-        for k in _BOOLS[kind]:
-            cells[k] = "true" if vals[k] else "false"
-        for k in _OTHERS[kind]:  # the packet, the breakers
-            cells[k] = _cell(vals[k])
-        self._cells[i] = ",".join(cells)
+        entry = self._blocks.get((frame.team, kind))
+        if entry is None:
+            base = topic_base(self.prefix, frame.team, kind)
+            encode = wire.csv_encoder(kind, self.battery_scale, table=True)
+            if encode(frame.raw, frame.seq, frame.rx_time_ns) != _table_cells(frame):
+                raise ExportError(f"{kind}: the table row does not match the message (is "
+                                  f"the battery scale the one it was decoded with?)")
+            self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]], encode)
+            entry = self._blocks[(frame.team, kind)]
+        i, encode = entry
+        cells = self._cells
+        cells[i] = encode(frame.raw, frame.seq, frame.rx_time_ns)  # type: ignore[misc]
         if self.team_map is not None:
             # One column per named value, whichever frame kinds carry it (user byte 2 and
             # the relays are in all three RC frames).
@@ -434,30 +459,29 @@ class AdvantageScopeCsv:
                                 [f"/{self.prefix}/{frame.team}/named/{e.key}"])
                     for e, _ in pairs]
             texts = self._texts
-            cells = self._cells
             for j, (e, v) in zip(slots, pairs):
                 # The map keeps each NamedValue it made, so its id names it for good.
                 text = texts.get(id(v))
                 if text is None:
-                    text = texts[id(v)] = _csv_text(_cell(named_scalar(e, v)))
+                    text = texts[id(v)] = _csv_text(_cell(named_scalar(e, v))).encode()
                 cells[j] = text
         t = frame_time_ns(frame)
         # Each row starts with how many columns existed when it was written (for the padding).
-        self._body.write(f"{len(self._columns)}|{t // 1_000_000_000}."
-                         f"{t % 1_000_000_000 // 1000:06d}," + ",".join(self._cells) + "\n")
+        self._body.write(b"%d|%d.%06d,%s\n" % (len(self._columns), t // 1_000_000_000,
+                                               t % 1_000_000_000 // 1000, b",".join(cells)))
         self.rows += 1
 
     def close(self) -> None:
         try:
-            with open(self.path, "w", newline="") as out:
-                csv.writer(out, lineterminator="\n").writerow(["Timestamp", *self._columns])
+            with open(self.path, "wb") as out:
+                out.write(_csv_line(["Timestamp", *self._columns], "\n"))
                 self._body.seek(0)
                 total = len(self._columns)
                 for line in self._body:
                     # Rows written before a later block appeared lack its columns: pad them.
-                    have, _, row = line.partition("|")
+                    have, _, row = line.partition(b"|")
                     if int(have) < total:
-                        row = row[:-1] + "," * (total - int(have)) + "\n"
+                        row = row[:-1] + b"," * (total - int(have)) + b"\n"
                     out.write(row)
         finally:
             self._body.close()
@@ -465,6 +489,11 @@ class AdvantageScopeCsv:
     @property
     def paths(self) -> list[str]:
         return [self.path]
+
+
+def _table_cells(frame: Frame) -> bytes:
+    """A frame's block of AdvantageScope table cells the plain way, for the check above."""
+    return ",".join(_cell(v) for v in values(frame)).encode()
 
 
 def _csv_text(text: str) -> str:

@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 from gateway import __version__
 from gateway.publisher import Publisher, PublisherError
@@ -35,13 +35,12 @@ from ifi_client.client.session import (
     add_session_arguments,
     options_from_args,
 )
-from ifi_client.protocol import keys
+from ifi_client.protocol import keys, wire
 from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.messages import (
     DEFAULT_BATTERY_SCALE,
     MAX_BATTERY_SCALE,
     Event,
-    Frame,
     Health,
     RawPacket,
 )
@@ -140,6 +139,30 @@ def add_serve_parser(sub: Any) -> None:
     add_session_arguments(p)
 
 
+class Encoded(NamedTuple):
+    """What the gateway's decoder makes of each packet: the parts of its keys and both
+    messages, encoded from the 26 bytes by ``wire``'s tables (no message object is built:
+    on a line where every packet meets cold caches, less code is less time)."""
+
+    team: int
+    kind: str
+    frame: bytes  # the frame message
+    raw: bytes  # the raw message
+
+
+def encoded_builder(battery_scale: float) -> Any:
+    """The decoder's ``build`` for the live path: each packet as an ``Encoded``."""
+    frames = {k: wire.msgpack_encoder(k, battery_scale) for k in wire.KINDS}
+    raws = {k: wire.raw_encoder(k) for k in wire.KINDS}
+    new = tuple.__new__
+
+    def build(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Encoded:
+        return new(Encoded, ((raw[7] & 0x0F) << 8 | raw[9], kind,
+                             frames[kind](raw, seq, rx_time_ns), raws[kind](raw, seq, rx_time_ns)))
+
+    return build
+
+
 class Gateway:
     team_map: TeamMap | None = None  # serve --map: published once per team seen
 
@@ -230,8 +253,8 @@ class Gateway:
     def _handle(self, items: list[Event]) -> None:
         for item in items:
             match item:
-                case Frame():
-                    self.publish_frame(item)
+                case Encoded():
+                    self.publish(item)
                 case UndefinedFrameReceived(seq=seq, team=team, raw=raw, rx_time_ns=t):
                     self.publisher.put(keys.frame_key(self.prefix, keys.RAW, team),
                                        RawPacket(seq, t, "undefined", team, raw).to_msgpack())
@@ -254,15 +277,12 @@ class Gateway:
                     log.warning("%d equally valid phases at byte %d: publishing nothing until "
                                 "the data tells them apart", rivals, offset)
 
-    def publish_frame(self, frame: Frame) -> None:
-        base = f"{self.prefix}/{frame.team}/"  # keys.frame_key's form, built once per packet
-        payload = frame.to_msgpack()
-        raw = RawPacket(frame.seq, frame.rx_time_ns, frame.FRAME, frame.team,
-                        frame.raw).to_msgpack()
+    def publish(self, packet: Encoded) -> None:
+        base = f"{self.prefix}/{packet.team}/"  # keys.frame_key's form, built once per packet
         # Both encoded first, then put back to back: Zenoh's TX thread, woken by the first,
         # finds the second already queued and sends both in one write (one wake-up, not two).
-        self.publisher.put(base + frame.FRAME, payload)
-        self.publisher.put(base + keys.RAW, raw)
+        self.publisher.put(base + packet.kind, packet.frame)
+        self.publisher.put(base + keys.RAW, packet.raw)
 
     # -- health ---------------------------------------------------------------------------------
 
@@ -373,7 +393,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         source.idle_timeout = FLUSH_EVERY_S  # the reader flushes the recording when idle too
         log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
-                            battery_scale=args.battery_scale)
+                            battery_scale=args.battery_scale,
+                            build=encoded_builder(args.battery_scale))
     decoder.confirm = args.confirm
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
     gw.team_map = team_map

@@ -37,8 +37,13 @@ def feed(decoder: Any, data: bytes, chunk: int) -> list:
 
 
 def chunk_sizes(data: bytes) -> Iterable[int]:
-    """Every chunk size from 1 to 60, then a few larger, then the whole input."""
-    yield from range(1, 61)
+    """Every chunk size from 1 to 60, then a few larger, then the whole input. Past 4 kB
+    (a decoder comparing rival phases for 200 packets rescans them on every read, five
+    seconds at one byte a read), a few primes and the sizes around one and two packets."""
+    if len(data) <= 4096:
+        yield from range(1, 61)
+    else:
+        yield from (3, 7, 25, 26, 27, 51, 53)
     yield from (97, 255, 1024)
     yield len(data)
 

@@ -201,10 +201,24 @@ def test_a_valid_frame_in_another_encoding_takes_the_long_check_and_passes(
     payload = bytes.fromhex(case["msgpack"])
     d = unpack(payload)
     kind = case["message"]["frame"]
-    assert _as_the_gateway_sent_it(payload, d, kind) is not None  # the gateway's own bytes
+    assert _as_the_gateway_sent_it(payload, kind) is not None  # the gateway's own bytes
     other = msgpack.packb(dict(reversed(list(d.items()))), use_bin_type=True)
-    assert other != payload and _as_the_gateway_sent_it(other, unpack(other), kind) is None
+    assert other != payload and _as_the_gateway_sent_it(other, kind) is None
     assert decode_message(other, kind) == decode_message(payload, kind)
+
+
+def test_a_status_frame_at_another_battery_scale_takes_the_long_check_and_passes() -> None:
+    """The fast check encodes at IFI's scale only: a gateway run with --battery-scale is
+    checked field by field, and passes."""
+    from ifi_client.protocol.messages import _as_the_gateway_sent_it
+
+    case = load_vectors("status")[0]
+    raw = bytes.fromhex(case["raw"])
+    other = decode_packet(raw, False, 1, case["rx_time_ns"], 0.07)
+    assert _as_the_gateway_sent_it(other.to_msgpack(), "status") is None
+    assert decode_message(other.to_msgpack(), "status") == other
+    usual = decode_packet(raw, False, 2, case["rx_time_ns"])
+    assert _as_the_gateway_sent_it(usual.to_msgpack(), "status") == usual
 
 
 @pytest.mark.parametrize(("kind", "bound"), [("health", 16384), ("status", 2048), ("raw", 256)])

@@ -353,13 +353,17 @@ except ImportError:  # pragma: no cover - the laptop install
     _orjson_dumps = None
 
 
+def json_dumps(value: Any) -> bytes:
+    """Compact JSON, as every JSON form here is written (orjson's bytes where installed)."""
+    if _orjson_dumps is not None:
+        return _orjson_dumps(value)
+    return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
+
+
 def json_line(msg: Message) -> bytes:
     """One compact JSON line (no newline) of ``json_dict(msg)``: the form of ``decode``
     output and ``ifi-watch --json``."""
-    d = json_dict(msg)
-    if _orjson_dumps is not None:
-        return _orjson_dumps(d)
-    return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
+    return json_dumps(json_dict(msg))
 
 _FRAME_HINTS = {
     cls: {f.name: get_type_hints(cls)[f.name] for f in fields(cls)}
@@ -587,35 +591,60 @@ def check_raw(msg: RawPacket) -> RawPacket:
     return msg
 
 
-def _as_the_gateway_sent_it(payload: bytes, d: dict[str, Any], kind: str) -> Frame | None:
-    """The fast check of a frame: rebuild it from its own ``raw`` (with its ``seq``, receive
-    time and battery volts) and compare the canonical encoding with the payload, byte for
-    byte. A payload the gateway sent passes in a fifth of the field-by-field check's time;
-    anything else, valid or not, returns None and goes the long way."""
-    from ifi_client.protocol.packet import decode_packet  # packet imports this module
+def _uint(payload: bytes, pos: int) -> tuple[int, int]:
+    """A msgpack unsigned integer at ``pos``: (value, position after it), or (-1, pos)."""
+    if pos >= len(payload):
+        return -1, pos
+    first = payload[pos]
+    if first < 0x80:
+        return first, pos + 1
+    width = _UINT_WIDTHS.get(first)
+    if width is None or pos + 1 + width > len(payload):
+        return -1, pos
+    return int.from_bytes(payload[pos + 1:pos + 1 + width], "big"), pos + 1 + width
 
-    raw, seq, t = d.get("raw"), d.get("seq"), d.get("rx_time_ns")
-    if (type(raw) is not bytes or len(raw) != 26 or raw[:2] != b"\xff\xff"
-            or type(seq) is not int or type(t) is not int or not 0 <= seq < U64[1]
-            or not 0 <= t <= U64[1]):
+
+_UINT_WIDTHS = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}
+_RX_TIME_KEY = msgpack.packb("rx_time_ns")
+_RAW_TAIL = msgpack.packb("raw") + b"\xc4\x1a"  # then the 26 bytes, last in every frame
+_RC_KINDS = ("legacy", "extended", "undefined", "status")
+
+
+def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
+    """The fast check of a frame: read its ``seq``, receive time and ``raw`` from where the
+    canonical encoding puts them, encode that packet again from ``wire``'s tables and compare,
+    byte for byte. A payload the gateway sent passes without being unpacked; anything else,
+    valid or not, returns None and goes the long way (which names what is wrong). Status
+    frames are encoded at IFI's battery scale: a gateway run with another ``--battery-scale``
+    is checked the long way (learning scales from the network would let anyone make a client
+    build tables at will)."""
+    from ifi_client.protocol import wire  # wire imports this module
+    from ifi_client.protocol.packet import decode_packet
+
+    prefix = _FRAME_PREFIX.get(kind)
+    if prefix is None or not payload.startswith(prefix):
         return None
-    if kind == "status":
-        main, backup = d.get("main_battery_volts"), d.get("backup_battery_volts")
-        if type(main) is not float or type(backup) is not float:
-            return None
-        want = decode_packet(raw, False, seq, t)
-        if type(want) is not StatusFrame:
-            return None
-        want = replace(want, main_battery_volts=main, backup_battery_volts=backup)
-        try:
-            battery_scale(want)
-        except MessageError:
-            return None
-    else:
-        want = decode_packet(raw, kind == "oi", seq, t)
-        if want is None or want.FRAME != kind:
-            return None
-    return want if want.to_msgpack() == payload else None
+    seq, pos = _uint(payload, len(prefix))
+    if seq < 0 or not payload.startswith(_RX_TIME_KEY, pos):
+        return None
+    t, pos = _uint(payload, pos + len(_RX_TIME_KEY))
+    raw = payload[-26:]
+    if (t < 0 or payload[-26 - len(_RAW_TAIL):-26] != _RAW_TAIL or raw[:2] != b"\xff\xff"
+            or (kind != "oi" and _RC_KINDS[(raw[11] >> 6 & 2) | (raw[7] >> 4 & 1)] != kind)):
+        return None
+    if wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(raw, seq, t) != payload:
+        return None
+    return decode_packet(raw, kind == "oi", seq, t)
+
+
+def _frame_prefix(kind: str) -> bytes:
+    """What every frame of ``kind`` starts with: the map header, its kind, the ``seq`` key."""
+    count = len(FRAME_CLASSES[kind].__dataclass_fields__) + 2  # + frame, moding_a, moding_c
+    header = bytes([0x80 | count]) if count < 16 else b"\xde" + count.to_bytes(2, "big")
+    return header + msgpack.packb("frame") + msgpack.packb(kind) + msgpack.packb("seq")
+
+
+_FRAME_PREFIX = {k: _frame_prefix(k) for k in FRAME_KINDS}
 
 
 def decode_message(payload: bytes, kind: str, team: int | None = None,
@@ -628,20 +657,19 @@ def decode_message(payload: bytes, kind: str, team: int | None = None,
     if len(payload) > bound:
         raise MessageError(f"{kind}: payload of {len(payload)} bytes, over the {bound}-byte "
                            f"bound")
-    d = unpack(payload)
     if kind == "health":
-        h = health_from_dict(d)
+        h = health_from_dict(unpack(payload))
         if name is not None and h.name != name:
             raise MessageError(f"health: field 'name' is {h.name!r:.80} under the key of "
                                f"gateway {name!r}")
         return h
     msg: Frame | RawPacket | None
     if kind == "raw":
-        msg = check_raw(raw_from_dict(d))
+        msg = check_raw(raw_from_dict(unpack(payload)))
     else:
-        msg = _as_the_gateway_sent_it(payload, d, kind)
+        msg = _as_the_gateway_sent_it(payload, kind)
         if msg is None:  # the field-by-field path, which names what is wrong
-            msg = frame_from_dict(d)
+            msg = frame_from_dict(unpack(payload))
             if msg.FRAME != kind:
                 raise MessageError(f"expected a {kind} frame, got {msg.FRAME}")
             check_frame(msg)

@@ -64,9 +64,10 @@ comparison ahead of it (``MAX_RIVAL_PACKETS`` packets and the window: about 3 kB
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Final
+from typing import Any, Final
 
 from ifi_client.protocol.layout import (
     CTRL_A_OFFSET,
@@ -95,6 +96,14 @@ HEADER = CTRL_C_OFFSET + 1  # marker and control bytes: what confirms a boundary
 FF_TEAM, FF_CHANNEL = 0xFFF, 0x3F  # what a phase made of FF bytes reads
 
 SOURCES = tuple(m.value for m in SourceMode)
+
+#: The frame kind of an RC packet by its frame-type bits.
+RC_KINDS = ("legacy", "extended", "undefined", "status")
+
+#: ``build(kind, raw, seq, rx_time_ns)``: what the decoder makes of each accepted packet of a
+#: defined frame type. The default is the typed frame (``decode_packet``); a consumer that
+#: only writes a wire form passes one of ``wire``'s encoders and skips the objects.
+Builder = Callable[[str, bytes, int, int], Any]
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,6 +220,7 @@ class StreamDecoder:
         battery_scale: float = DEFAULT_BATTERY_SCALE,
         first_seq: int = 0,
         confirm: bool = False,
+        build: Builder | None = None,
     ) -> None:
         try:
             self.source = SourceMode(source)
@@ -220,6 +230,7 @@ class StreamDecoder:
         self.detected: SourceMode | None = None if self.source is SourceMode.AUTO else self.source
         self.battery_scale = battery_scale
         self.confirm = confirm
+        self.build: Builder = build or self._frame
         self.stats = DecoderStats()
         self.next_seq = first_seq
         self.team: int | None = None
@@ -246,6 +257,9 @@ class StreamDecoder:
         self._tied = 0
         self._tied_cands: list[int] = []
         self._eof = False
+
+    def _frame(self, kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Any:
+        return decode_packet(raw, kind == "oi", seq, rx_time_ns, self.battery_scale)
 
     # -- public -------------------------------------------------------------------------------
 
@@ -355,7 +369,7 @@ class StreamDecoder:
         oi_type = self._oi_type
         succ = self._succ
         prev = self._prev_ft
-        scale = self.battery_scale
+        build = self.build
         counts = self.stats.packets
         start = q = self._last_start + PACKET_SIZE
         # Packets that were already complete before this chunk (bytes held back while a lock
@@ -399,13 +413,13 @@ class StreamDecoder:
                     raw = bytes(buf[q:q + PACKET_SIZE])
                     seq = self.next_seq
                     self.next_seq = seq + 1
-                    frame = decode_packet(raw, is_oi, seq, t, scale)
-                    if frame is None:
-                        counts["undefined"] += 1
+                    kind = "oi" if is_oi else RC_KINDS[raw[CTRL_C_OFFSET] >> 6 & 2
+                                                       | raw[CTRL_A_OFFSET] >> 4 & 1]
+                    counts[kind] += 1
+                    if kind == "undefined":
                         events.append(UndefinedFrameReceived(seq, team, raw, t))
                     else:
-                        counts[frame.FRAME] += 1
-                        events.append(frame)
+                        events.append(build(kind, raw, seq, t))
                 q += PACKET_SIZE
                 continue
             break
@@ -433,7 +447,6 @@ class StreamDecoder:
         fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
         follow = self.source is SourceMode.AUTO
         succ = self._succ
-        scale = self.battery_scale
         counts = self.stats.packets
         ends = self._chunk_ends
         earlier_end = ends[-2][0] - self._base if len(ends) > 1 else -1
@@ -472,13 +485,13 @@ class StreamDecoder:
                     self._confirmed_end = offset + PACKET_SIZE
                     seq = self.next_seq
                     self.next_seq = seq + 1
-                    frame = decode_packet(raw, self.detected is SourceMode.OI, seq, t, scale)
-                    if frame is None:
-                        counts["undefined"] += 1
+                    kind = "oi" if self.detected is SourceMode.OI else RC_KINDS[
+                        raw[CTRL_C_OFFSET] >> 6 & 2 | raw[CTRL_A_OFFSET] >> 4 & 1]
+                    counts[kind] += 1
+                    if kind == "undefined":
                         events.append(UndefinedFrameReceived(seq, team, raw, t))
                     else:
-                        counts[frame.FRAME] += 1
-                        events.append(frame)
+                        events.append(self.build(kind, raw, seq, t))
                 else:
                     self._settle(False, events)
             if q + PACKET_SIZE > n:
@@ -846,15 +859,13 @@ class StreamDecoder:
         self._emit(seq, raw, rx_time_ns, events)
 
     def _emit(self, seq: int, raw: bytes, rx_time_ns: int, events: list) -> None:
-        frame = decode_packet(raw, self.detected is SourceMode.OI, seq, rx_time_ns,
-                              self.battery_scale)
-        if frame is None:
-            self.stats.packets["undefined"] += 1
+        kind = "oi" if self.detected is SourceMode.OI else RC_KINDS[frame_type(raw)]
+        self.stats.packets[kind] += 1
+        if kind == "undefined":
             events.append(UndefinedFrameReceived(seq, (raw[7] & 0x0F) << 8 | raw[9], raw,
                                                  rx_time_ns))
         else:
-            self.stats.packets[frame.FRAME] += 1
-            events.append(frame)
+            events.append(self.build(kind, raw, seq, rx_time_ns))
 
     def _hold(self, seq: int, raw: bytes, rx_time_ns: int, offset: int, events: list) -> None:
         held = self._held

@@ -1,7 +1,7 @@
 """``ifi-decode``: a raw capture or a recording to JSON lines, from the laptop install alone.
 
-The output is byte for byte what ``ifi-gateway decode`` writes: both call ``decode_file``
-with ``json_line``.
+The output is byte for byte what ``ifi-gateway decode`` writes: both call ``write_jsonl``,
+whose lines come from ``wire``'s tables (the bytes of ``json_line``, without the objects).
 """
 
 from __future__ import annotations
@@ -10,10 +10,11 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from ifi_client.protocol import wire
 from ifi_client.protocol.layout import SourceMode
-from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Event, Frame
 from ifi_client.protocol.recording import CaptureError, Damage, Reset, read_chunks
-from ifi_client.protocol.stream import SOURCES, DecoderStats, StreamDecoder
+from ifi_client.protocol.stream import SOURCES, Builder, DecoderStats, StreamDecoder
 from ifi_client.tools.args import OneLineParser, UsageError, positive_float, run
 
 EXIT_SKIPPED = 1  # decoded, but damaged records were skipped, or no packet was found
@@ -23,21 +24,24 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
                 source: SourceMode | str = SourceMode.AUTO,
                 battery_scale: float = DEFAULT_BATTERY_SCALE,
                 confirm: bool = True,
-                damage: list[Damage] | None = None) -> StreamDecoder:
+                damage: list[Damage] | None = None,
+                build: Builder | None = None) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
     decoder's sync, as it did live. Nothing waits on a file, so by default each packet's
     boundary is confirmed before it is emitted (``confirm``): a packet that lost a byte is
     dropped, not written with shifted fields. Damaged records are skipped and listed in
-    ``damage``. Raises CaptureError for a file that cannot be read."""
-    decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm)
+    ``damage``. With ``build``, ``on_frame`` gets what it makes of each packet instead of a
+    frame. Raises CaptureError for a file that cannot be read."""
+    decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm,
+                            build=build)
     for t, data in read_chunks(path, damage):
         items = decoder.reset() if isinstance(data, Reset) else decoder.receive_data(data, t)
         for item in items:
-            if isinstance(item, Frame):
+            if isinstance(item, Frame) or not isinstance(item, Event):  # a packet, built
                 on_frame(item)
     for item in decoder.end_of_stream():
-        if isinstance(item, Frame):
+        if isinstance(item, Frame) or not isinstance(item, Event):
             on_frame(item)
     return decoder
 
@@ -93,8 +97,8 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
     except OSError as e:
         raise UsageError(f"cannot write {e.filename}: {e.strerror}") from None
     try:
-        return decode_file(path, lambda f: out.write(json_line(f) + b"\n"), source,
-                           battery_scale, confirm, damage)
+        return decode_file(path, out.write, source, battery_scale, confirm, damage,
+                           build=wire.json_lines(battery_scale))
     except CaptureError as e:
         raise UsageError(str(e)) from None
     finally:

@@ -1,0 +1,404 @@
+"""A packet's wire forms straight from its 26 bytes, without building a message object.
+
+Every field of a frame is a function of a few bytes of the packet (plus ``seq``, the receive
+time and, for status frames, the battery scale). So each frame kind's encoding is compiled once
+into a list of pieces: constants, and tables indexed by an expression over the bytes whose
+entries are the already-encoded text of that field (key and separators included). Encoding a
+packet is then one ``b"".join`` over a tuple of table lookups, three to four times faster than
+``decode_packet(...).to_msgpack()`` and touching far less code, which is what a packet costs on
+a line where every packet arrives to cold caches.
+
+The tables are filled by the same serializers the message classes use, from the same values
+``decode_packet`` computes, so the bytes are identical; ``tests/test_wire.py`` checks that on
+every vector and on random packets of every kind. The forms:
+
+- ``msgpack(kind)``: ``Frame.to_msgpack()``, as the gateway publishes it;
+- ``json(kind)``: ``json_line(frame)``, as ``decode`` writes it;
+- ``csv(kind)``: the row ``ifi-gateway decode --format csv`` writes (without named values).
+
+Each returns ``encode(raw, seq, rx_time_ns) -> bytes`` for one kind and one battery scale.
+"""
+
+from __future__ import annotations
+
+from binascii import hexlify
+from collections.abc import Callable
+from functools import lru_cache
+from typing import Any
+
+import msgpack
+
+from ifi_client.protocol.layout import (
+    AUX_OFFSET,
+    CHECKSUM_A_OFFSET,
+    CHECKSUM_B_OFFSET,
+    CTRL_A_OFFSET,
+    CTRL_B_OFFSET,
+    CTRL_C_OFFSET,
+    EXT_CONFIG1_OFFSET,
+    EXT_CONFIG2_OFFSET,
+    EXT_PWM15_OFFSET,
+    EXT_PWM16_OFFSET,
+    EXT_USER_BYTE_OFFSETS,
+    EXT_USER_CMD_OFFSET,
+    LED1_OFFSET,
+    LED2_OFFSET,
+    LEGACY_PWM_OFFSETS,
+    OI_PORT_OFFSETS,
+    PACKET_NUMBER_OFFSET,
+    STATUS_BACKUP_BATTERY_OFFSET,
+    STATUS_MAIN_BATTERY_OFFSET,
+    STATUS_MASTER_ERROR_OFFSET,
+    STATUS_RC_VERSION_OFFSET,
+    STATUS_USER_ERROR_OFFSET,
+    STATUS_USER_WARNING_OFFSET,
+    SWITCHES_A_OFFSET,
+    SWITCHES_B_OFFSET,
+    USER_BYTE2_OFFSET,
+)
+from ifi_client.protocol.messages import AUX_TABLE, LEDS_TABLE, json_dumps
+
+Encoder = Callable[[bytes, int, int], bytes]
+
+# -- the template: each kind's fields in canonical order, as functions of the packet -----------
+
+
+class _Look:
+    """A value looked up by ``expr`` (Python over the packet ``r``), in 0..size-1."""
+
+    def __init__(self, expr: str, size: int, value: Callable[[int], Any]) -> None:
+        self.expr, self.size, self.value = expr, size, value
+
+
+class _Dyn:
+    """``seq``, ``t`` (the receive time) or ``r`` (the packet itself)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+def _byte(offset: int, value: Callable[[int], Any] = int) -> _Look:
+    return _Look(f"r[{offset}]", 256, value)
+
+
+# Breakers tripped, from panel bytes D1 (bits 0-3) to D4: 28 bits, too many for a table, so a
+# bounded cache of the values seen (a robot shows a handful).
+_BREAKER_EXPR = (f"(r[{EXT_USER_BYTE_OFFSETS[2]}] & 15) << 24 | r[{EXT_USER_BYTE_OFFSETS[3]}] << 16"
+                 f" | r[{EXT_USER_BYTE_OFFSETS[4]}] << 8 | r[{EXT_USER_BYTE_OFFSETS[5]}]")
+_BREAKER_BITS = 28
+
+
+def _breakers(index: int) -> list[int]:
+    from ifi_client.protocol.packet import breakers_from_panel
+
+    return list(breakers_from_panel(index >> 24, index >> 16 & 255, index >> 8 & 255,
+                                    index & 255))
+
+
+def _common() -> dict[str, Any]:
+    return {
+        "seq": _Dyn("seq"), "rx_time_ns": _Dyn("t"),
+        "team": _Look(f"(r[{CTRL_A_OFFSET}] & 15) << 8 | r[{CTRL_B_OFFSET}]", 4096, int),
+        "channel": _byte(CTRL_C_OFFSET, lambda v: v & 0x3F),
+        "packet_number": _byte(PACKET_NUMBER_OFFSET),
+        "ctrl_a": _byte(CTRL_A_OFFSET), "ctrl_b": _byte(CTRL_B_OFFSET),
+        "ctrl_c": _byte(CTRL_C_OFFSET),
+        "moding_a": _byte(CTRL_A_OFFSET, lambda v: v >> 4),
+        "moding_c": _byte(CTRL_C_OFFSET, lambda v: v >> 6),
+        "checksum_a": _byte(CHECKSUM_A_OFFSET), "checksum_b": _byte(CHECKSUM_B_OFFSET),
+    }
+
+
+def _rc() -> dict[str, Any]:
+    return {
+        "led1": _byte(LED1_OFFSET), "led2": _byte(LED2_OFFSET),
+        "leds": _Look(f"(r[{LED2_OFFSET}] & 7) << 8 | r[{LED1_OFFSET}]", 2048,
+                      lambda i: LEDS_TABLE[i]._asdict()),
+        "aux": _byte(AUX_OFFSET),
+        "aux_flags": _byte(AUX_OFFSET, lambda v: AUX_TABLE[v]._asdict()),
+    }
+
+
+def _port(offsets: tuple[int, int, int, int], switches: int, shift: int) -> dict[str, Any]:
+    x, y, wheel, aux = offsets
+    bit = lambda b: _byte(switches, lambda v: bool(v >> (shift + b) & 1))  # noqa: E731
+    return {"x": _byte(x), "y": _byte(y), "wheel": _byte(wheel), "aux": _byte(aux),
+            "trigger": bit(0), "top": bit(1), "aux1": bit(2), "aux2": bit(3)}
+
+
+def _template(kind: str, scale: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"frame": kind, **_common()}
+    if kind == "oi":
+        out["ports"] = [_port(OI_PORT_OFFSETS[0], SWITCHES_A_OFFSET, 0),
+                        _port(OI_PORT_OFFSETS[1], SWITCHES_B_OFFSET, 0),
+                        _port(OI_PORT_OFFSETS[2], SWITCHES_A_OFFSET, 4),
+                        _port(OI_PORT_OFFSETS[3], SWITCHES_B_OFFSET, 4)]
+        out["switches_a"] = _byte(SWITCHES_A_OFFSET)
+        out["switches_b"] = _byte(SWITCHES_B_OFFSET)
+    elif kind == "legacy":
+        out["pwm"] = [_byte(o) for o in LEGACY_PWM_OFFSETS]
+        out["user_byte2"] = _byte(USER_BYTE2_OFFSET)
+        out.update(_rc())
+    elif kind == "extended":
+        out["pwm15"] = _byte(EXT_PWM15_OFFSET)
+        out["pwm16"] = _byte(EXT_PWM16_OFFSET)
+        out["user_bytes"] = [_byte(o) for o in EXT_USER_BYTE_OFFSETS]
+        out["config1"] = _byte(EXT_CONFIG1_OFFSET)
+        out["config2"] = _byte(EXT_CONFIG2_OFFSET)
+        out["user_cmd"] = _byte(EXT_USER_CMD_OFFSET)
+        out["breakers_tripped"] = _Look(_BREAKER_EXPR, 1 << _BREAKER_BITS, _breakers)
+        out["breaker_alarm"] = _byte(EXT_USER_BYTE_OFFSETS[2], lambda v: v >= 0x80)
+        out.update(_rc())
+    elif kind == "status":
+        out["user_byte2"] = _byte(USER_BYTE2_OFFSET)
+        out["rc_version"] = _byte(STATUS_RC_VERSION_OFFSET)
+        out["main_battery_raw"] = _byte(STATUS_MAIN_BATTERY_OFFSET)
+        out["main_battery_volts"] = _byte(STATUS_MAIN_BATTERY_OFFSET, lambda v: v * scale)
+        out["backup_battery_raw"] = _byte(STATUS_BACKUP_BATTERY_OFFSET)
+        out["backup_battery_volts"] = _byte(STATUS_BACKUP_BATTERY_OFFSET,
+                                            lambda v: v * scale)
+        out["master_error"] = _byte(STATUS_MASTER_ERROR_OFFSET)
+        out["user_error"] = _byte(STATUS_USER_ERROR_OFFSET)
+        out["user_warning"] = _byte(STATUS_USER_WARNING_OFFSET)
+        out.update(_rc())
+    else:
+        raise ValueError(f"unknown frame kind {kind!r}")
+    out["raw"] = _Dyn("r")
+    return out
+
+
+# -- the forms: how a template's structure and values are written ----------------------------
+
+class _Form:
+    """Writes a template as a list of pieces: bytes constants, ``_Look`` with the encoded
+    value function, and ``(code, constant before)`` for the dynamic values."""
+
+    def value(self, v: Any) -> bytes:
+        raise NotImplementedError
+
+    def dyn(self, name: str) -> tuple[bytes, str, bytes]:
+        """(constant before, Python expression, constant after) for a dynamic value."""
+        raise NotImplementedError
+
+    def walk(self, node: Any, out: list[Any]) -> None:
+        raise NotImplementedError
+
+    def leaf(self, node: Any, out: list[Any]) -> None:
+        if isinstance(node, _Look):
+            out.append(_Look(node.expr, node.size, lambda i, f=node.value: self.value(f(i))))
+        elif isinstance(node, _Dyn):
+            before, code, after = self.dyn(node.name)
+            out += [before, _Dyn(code), after]
+        else:
+            out.append(self.value(node))
+
+
+class _Msgpack(_Form):
+    def value(self, v: Any) -> bytes:
+        return msgpack.packb(v, use_bin_type=True)
+
+    def dyn(self, name: str) -> tuple[bytes, str, bytes]:
+        if name == "r":
+            return b"\xc4\x1a", "r", b""  # bin 8 of 26 bytes
+        return b"", f"P({name})", b""
+
+    def walk(self, node: Any, out: list[Any]) -> None:
+        if isinstance(node, dict):
+            out.append(_map_header(len(node)))
+            for k, v in node.items():
+                out.append(self.value(k))
+                self.walk(v, out)
+        elif isinstance(node, list):
+            out.append(_array_header(len(node)))
+            for v in node:
+                self.walk(v, out)
+        else:
+            self.leaf(node, out)
+
+
+def _map_header(n: int) -> bytes:
+    return bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+
+
+def _array_header(n: int) -> bytes:
+    return bytes([0x90 | n]) if n < 16 else b"\xdc" + n.to_bytes(2, "big")
+
+
+class _Json(_Form):
+    def value(self, v: Any) -> bytes:
+        return json_dumps(v)
+
+    def dyn(self, name: str) -> tuple[bytes, str, bytes]:
+        if name == "r":
+            return b'"', "H(r)", b'"'
+        return b"", f"b'%d' % {name}", b""
+
+    def walk(self, node: Any, out: list[Any]) -> None:
+        if isinstance(node, dict):
+            out.append(b"{")
+            for i, (k, v) in enumerate(node.items()):
+                out.append((b"," if i else b"") + json_dumps(k) + b":")
+                self.walk(v, out)
+            out.append(b"}")
+        elif isinstance(node, list):
+            out.append(b"[")
+            for i, v in enumerate(node):
+                if i:
+                    out.append(b",")
+                self.walk(v, out)
+            out.append(b"]")
+        else:
+            self.leaf(node, out)
+
+
+class _Csv(_Form):
+    """The flattened message (``export.flatten``): nested maps and lists as their leaves in
+    order, booleans 0/1 (``true``/``false`` in AdvantageScope's table), the tripped breakers
+    space separated, the packet in hex. No cell can hold a comma, quote or newline, so none
+    is quoted."""
+
+    def __init__(self, table: bool) -> None:
+        self.booleans = (b"false", b"true") if table else (b"0", b"1")
+
+    def value(self, v: Any) -> bytes:
+        if isinstance(v, bool):
+            return self.booleans[v]
+        if isinstance(v, list):
+            return " ".join(map(str, v)).encode()
+        if isinstance(v, dict):
+            return b",".join(self.value(x) for x in v.values())
+        return str(v).encode()
+
+    def dyn(self, name: str) -> tuple[bytes, str, bytes]:
+        if name == "r":
+            return b"", "H(r)", b""
+        return b"", f"b'%d' % {name}", b""
+
+
+def _flat(node: Any) -> list[Any]:
+    items = node.values() if isinstance(node, dict) else node
+    out: list[Any] = []
+    for v in items:
+        out += _flat(v) if isinstance(v, (dict, list)) else [v]
+    return out
+
+
+# -- compiling: pieces -> one function ----------------------------------------------------------
+
+class _Tables(dict):  # type: ignore[type-arg]
+    """A table too large to fill ahead: entries made on first use, at most ``LIMIT`` kept."""
+
+    LIMIT = 4096
+
+    def __init__(self, make: Callable[[int], bytes]) -> None:
+        super().__init__()
+        self.make = make
+
+    def __missing__(self, index: int) -> bytes:
+        value = self.make(index)
+        if len(self) >= self.LIMIT:
+            self.clear()
+        self[index] = value
+        return value
+
+
+TABLE_MAX = 1 << 16  # larger lookups are filled on first use
+
+
+def _compile(pieces: list[Any], suffix: bytes = b"") -> Encoder:
+    # Fold every constant into the lookup or dynamic piece that follows it.
+    parts: list[Any] = []
+    pending = b""
+    for p in pieces:
+        if isinstance(p, bytes):
+            pending += p
+        elif isinstance(p, _Look):
+            parts.append(_Look(p.expr, p.size, lambda i, pre=pending, f=p.value: pre + f(i)))
+            pending = b""
+        else:
+            if pending:
+                parts.append(pending)
+            parts.append(p)
+            pending = b""
+    pending += suffix
+    if pending:
+        parts.append(pending)
+    # Adjacent lookups by the same expression become one table.
+    merged: list[Any] = []
+    for p in parts:
+        last = merged[-1] if merged else None
+        if (isinstance(p, _Look) and isinstance(last, _Look) and last.expr == p.expr):
+            merged[-1] = _Look(p.expr, p.size,
+                               lambda i, a=last.value, b=p.value: a(i) + b(i))
+        else:
+            merged.append(p)
+    env: dict[str, Any] = {"P": lambda n: msgpack.packb(n), "H": hexlify}
+    items = []
+    for n, p in enumerate(merged):
+        if isinstance(p, bytes):
+            env[f"C{n}"] = p
+            items.append(f"C{n}")
+        elif isinstance(p, _Look):
+            env[f"T{n}"] = (tuple(p.value(i) for i in range(p.size)) if p.size <= TABLE_MAX
+                            else _Tables(p.value))
+            items.append(f"T{n}[{p.expr}]")
+        else:
+            items.append(p.name)
+    src = (f"def encode(r, seq, t):\n    return b''.join(({', '.join(items)},))\n")
+    exec(src, env)
+    return env["encode"]
+
+
+@lru_cache(maxsize=64)
+def msgpack_encoder(kind: str, battery_scale: float) -> Encoder:
+    """``encode(raw, seq, rx_time_ns)``: ``decode_packet(raw, ...).to_msgpack()`` for a packet
+    of ``kind`` (the caller has checked the kind)."""
+    pieces: list[Any] = []
+    _Msgpack().walk(_template(kind, battery_scale), pieces)
+    return _compile(pieces)
+
+
+@lru_cache(maxsize=64)
+def json_encoder(kind: str, battery_scale: float, newline: bool = False) -> Encoder:
+    """``json_line(decode_packet(raw, ...))``, with a newline after it when asked."""
+    pieces: list[Any] = []
+    _Json().walk(_template(kind, battery_scale), pieces)
+    return _compile(pieces, b"\n" if newline else b"")
+
+
+@lru_cache(maxsize=64)
+def csv_encoder(kind: str, battery_scale: float, table: bool = False) -> Encoder:
+    """The CSV row (frame kind first, no line ending) of a packet of ``kind``; with ``table``,
+    the cells of AdvantageScope's table instead (no frame kind, booleans true/false)."""
+    leaves = _flat(_template(kind, battery_scale))[1 if table else 0:]
+    form = _Csv(table)
+    pieces: list[Any] = []
+    for i, leaf in enumerate(leaves):
+        if i:
+            pieces.append(b",")
+        form.leaf(leaf, pieces)
+    return _compile(pieces)
+
+
+@lru_cache(maxsize=8)
+def raw_encoder(kind: str) -> Encoder:
+    """``RawPacket(seq, rx_time_ns, kind, team, raw).to_msgpack()`` (``kind`` may be
+    ``undefined``), the team read from the packet."""
+    template = {"seq": _Dyn("seq"), "rx_time_ns": _Dyn("t"), "frame": kind,
+                "team": _common()["team"], "raw": _Dyn("r")}
+    pieces: list[Any] = []
+    _Msgpack().walk(template, pieces)
+    return _compile(pieces)
+
+
+KINDS = ("oi", "legacy", "extended", "status")
+
+
+def json_lines(battery_scale: float) -> Callable[[str, bytes, int, int], bytes]:
+    """A ``StreamDecoder`` builder that makes each packet its JSON line, newline included."""
+    encoders = {k: json_encoder(k, battery_scale, True) for k in KINDS}
+
+    def build(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> bytes:
+        return encoders[kind](raw, seq, rx_time_ns)
+
+    return build

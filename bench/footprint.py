@@ -4,8 +4,11 @@ raw packets and health).
 
 The baseline, run in the same script on a pty and subscriber of its own: a bare loop that
 selects on the pty, reads, and puts each read once on a plain Zenoh publisher (one sample a
-read, no decoding), the least any gateway can cost. Also printed: the gateway idle (no packets)
-over the same wall time, and the peak RSS of a bare Python process holding one Zenoh session.
+read, no decoding). The gateway publishes two samples a packet (the frame and the raw packet),
+so the same loop putting each read twice is printed too: the floor for that contract. Both
+loops open their session as the gateway does (shared memory off). Also printed: the gateway
+idle (no packets) over the same wall time, and the peak RSS of a bare Python process holding
+one Zenoh session.
 CPU is every thread's time on CPU from /proc/<pid>/task/*/schedstat (nanoseconds, where
 /proc/<pid>/stat counts 10 ms ticks); voluntary context switches count the wake-ups. Runs
 alternate gateway and baseline; medians and the spread are printed. Aim: 1% of one core
@@ -56,9 +59,12 @@ import json, os, select, sys, zenoh
 c = zenoh.Config()
 c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", json.dumps([sys.argv[2]]))
+c.insert_json5("transport/shared_memory/enabled", "false")
 fd = os.open(sys.argv[1], os.O_RDONLY | os.O_NOCTTY)
 with zenoh.open(c) as z:
     pub = z.declare_publisher("ifi/bare/raw", congestion_control=zenoh.CongestionControl.DROP)
+    pub2 = z.declare_publisher("ifi/bare/two", congestion_control=zenoh.CongestionControl.DROP)
+    twice = sys.argv[3] == "2"
     print("ready", flush=True)
     while True:
         select.select([fd], [], [])
@@ -66,6 +72,8 @@ with zenoh.open(c) as z:
         if not data:
             break
         pub.put(data)
+        if twice:
+            pub2.put(data)
 """
 
 BARE_SESSION = """
@@ -125,7 +133,8 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool) -> dict[str, f
                                  os.ttyname(slave), "--listen", ep, "--no-multicast", "--name",
                                  "bench", "--log-level", "warning"], env=ENV)
     else:
-        proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, os.ttyname(slave), ep],
+        puts = "2" if kind == "bare2" else "1"
+        proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, os.ttyname(slave), ep, puts],
                                 stdout=subprocess.PIPE, text=True, env=ENV)
         wait_line(proc, "ready", "the bare loop")
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, ep], stdin=subprocess.PIPE,
@@ -178,9 +187,11 @@ def main() -> None:
     args = ap.parse_args()
     gw: list[dict[str, float]] = []
     bare: list[dict[str, float]] = []
+    bare2: list[dict[str, float]] = []
     for _ in range(args.runs):
         gw.append(run_one("gateway", args.packets, args.rate, idle_too=True))
         bare.append(run_one("bare", args.packets, args.rate, idle_too=False))
+        bare2.append(run_one("bare2", args.packets, args.rate, idle_too=False))
     session = subprocess.Popen([sys.executable, "-c", BARE_SESSION], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=ENV)
     wait_line(session, "up", "the bare session")
@@ -204,8 +215,12 @@ def main() -> None:
           f"us/packet {spread(col(bare, 'us_per_packet'))}")
     print(f"          wake-ups/packet {spread(col(bare, 'wakes_per_packet'))}   "
           f"samples delivered/packet {spread(col(bare, 'samples_per_packet'))}")
+    print(f"bare loop, two puts a read: CPU % of a core {spread(col(bare2, 'pct'))}   "
+          f"wake-ups/packet {spread(col(bare2, 'wakes_per_packet'))}")
     ratios = [g["pct"] / b["pct"] for g, b in zip(gw, bare)]
     print(f"ratio gateway/bare loop: {spread(ratios)}")
+    ratios2 = [g["pct"] / b["pct"] for g, b in zip(gw, bare2)]
+    print(f"ratio gateway/bare loop putting twice: {spread(ratios2)}")
     print(f"gateway idle: CPU % of a core {spread(col(gw, 'idle_pct'))}   "
           f"wake-ups/s {spread(col(gw, 'idle_wakes_s'))}")
     rss = statistics.median(col(gw, "rss_mb"))

@@ -4,7 +4,10 @@ baseline: raw Zenoh one-way latency of a same-sized message between two processe
 
 Both are measured at 40 Hz over --packets packets (default 400) with CLOCK_MONOTONIC, which
 all processes on one Linux machine share. Printed: median and p99 of each, and their ratio.
-Aim: gateway median within 1.5x of raw Zenoh, p99 under 3 ms.
+Also the floor of the gateway's own path: a bare loop that selects on a pty, reads and puts
+each read (as large as a frame) to a plain subscriber, no decoding on either side; the pty
+hop and a publisher woken from idle are what it adds to raw Zenoh. Aim: gateway median within
+1.3x of raw Zenoh, p99 under 3 ms.
 
     python bench/latency.py [--packets N] [--rate HZ]
 """
@@ -105,6 +108,27 @@ def role_pub_raw(port: int, count: int, rate: float, size: int) -> None:
     print(json.dumps(sent), flush=True)
 
 
+def role_pub_pty(tty_path: str, port: int, size: int) -> None:
+    import select
+
+    import zenoh
+
+    fd = os.open(tty_path, os.O_RDONLY | os.O_NOCTTY)
+    config = zconfig("peer", listen=f"tcp/127.0.0.1:{port}")
+    config.insert_json5("transport/shared_memory/enabled", "false")
+    with zenoh.open(config) as z:
+        pub = z.declare_publisher("bench/raw", encoding="application/msgpack",
+                                  congestion_control=zenoh.CongestionControl.DROP)
+        pad = bytes(max(0, size - 26))
+        print("ready", flush=True)
+        while True:
+            select.select([fd], [], [])
+            data = os.read(fd, 4096)
+            if not data:
+                break
+            pub.put(data + pad)
+
+
 # -- the measurement ---------------------------------------------------------------------------
 
 def spawn(*args: str, stdin: bool = False) -> subprocess.Popen:
@@ -176,10 +200,39 @@ def measure_raw(count: int, rate: float, size: int) -> list[int]:
     return [got[i] - sent[i] for i in sent if i in got]
 
 
+def measure_pty_floor(count: int, rate: float, size: int) -> list[int]:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = free_port()
+    pub = spawn("pub-pty", os.ttyname(slave), str(port), str(size))
+    try:
+        ready(pub)
+        sub = spawn("sub-raw", str(port), str(count))
+        ready(sub)
+        time.sleep(0.5)
+        sent: dict[int, int] = {}
+        t = time.monotonic()
+        for i in range(count):
+            os.write(master, i.to_bytes(8, "little") + bytes(18))
+            sent[i] = now_ns()
+            t += 1 / rate
+            time.sleep(max(0.0, t - time.monotonic()))
+        out, _ = sub.communicate(timeout=60)
+        got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+    finally:
+        pub.kill()
+        pub.wait(timeout=10)
+        os.close(master)
+        os.close(slave)
+    return [got[i] - sent[i] for i in sent if i in got]
+
+
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "pub-raw"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "pub-raw", "pub-pty"):
         role, *rest = sys.argv[1:]
-        if role == "sub-gateway":
+        if role == "pub-pty":
+            role_pub_pty(rest[0], int(rest[1]), int(rest[2]))
+        elif role == "sub-gateway":
             role_sub_gateway(int(rest[0]), int(rest[1]))
         elif role == "sub-raw":
             role_sub_raw(int(rest[0]), int(rest[1]))
@@ -199,16 +252,21 @@ def main() -> None:
 
     gw_lat, after_read = measure_gateway(args.packets, args.rate)
     raw_lat = measure_raw(args.packets, args.rate, msg_size)
+    floor_lat = measure_pty_floor(args.packets, args.rate, msg_size)
     gm, gp = summary(gw_lat)
     rm, rp = summary(raw_lat)
+    fm, fp = summary(floor_lat)
     print(f"{args.packets} packets at {args.rate:.0f} Hz, message {msg_size} bytes")
     print(f"raw Zenoh      : median {rm:6.3f} ms  p99 {rp:6.3f} ms  ({len(raw_lat)} samples)")
+    print(f"pty read-and-put loop (the path's floor): median {fm:6.3f} ms  p99 {fp:6.3f} ms  "
+          f"({len(floor_lat)} samples), {fm / rm:.2f}x raw Zenoh")
     print(f"gateway (pty->callback): median {gm:6.3f} ms  p99 {gp:6.3f} ms  ({len(gw_lat)} "
           f"samples)")
     am, ap99 = summary(after_read)
     print(f"  of which read returned -> callback: median {am:6.3f} ms  p99 {ap99:6.3f} ms "
           f"(the rest is the serial device's wake-up)")
     print(f"ratio gateway/raw: median {gm / rm:.2f}x  p99 {gp / rp:.2f}x")
+    print(f"ratio gateway/pty loop: median {gm / fm:.2f}x  p99 {gp / fp:.2f}x")
     lost = args.packets - len(gw_lat)
     if lost:
         print(f"note: {lost} gateway messages not received")

@@ -12,6 +12,7 @@ from gateway import __version__
 from gateway.capture_cmd import add_capture_parser, cmd_capture
 from gateway.inspect import add_inspect_parser, cmd_inspect
 from gateway.serve import add_serve_parser, cmd_serve
+from ifi_client.protocol import wire
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.names import MapError, load_map
 from ifi_client.protocol.recording import CaptureError, Damage
@@ -126,8 +127,10 @@ def cmd_decode(args: argparse.Namespace) -> int:
     write = writers[0].write if len(writers) == 1 else (
         lambda frame: [w.write(frame) for w in writers])
     try:
+        # CSV without a map takes its cells from the packet's bytes: no frame objects.
+        build = wire.packets if args.format == "csv" and team_map is None else None
         decoder = decode_file(args.file, write, args.source, args.battery_scale,
-                              args.confirm, damage=damage)
+                              args.confirm, damage=damage, build=build)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except OSError as e:

@@ -38,6 +38,7 @@ from ifi_client.protocol.messages import (
     json_line,
 )
 from ifi_client.protocol.names import Entry, NamedValue, TeamMap
+from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.simulator import PACKET_PERIOD_S
 
 #: The repository's schemas (MCAP schema records are taken from here).
@@ -80,6 +81,16 @@ def csv_cells(frame: Frame, team_map: TeamMap | None = None) -> list[Any]:
     return row
 
 
+def full_frame(frame: Frame | wire.Packet, battery_scale: float) -> Frame:
+    """The typed frame of a ``wire.Packet`` (a frame stays as it is)."""
+    if isinstance(frame, Frame):
+        return frame
+    full = decode_packet(frame.raw, frame.FRAME == "oi", frame.seq, frame.rx_time_ns,
+                         battery_scale)
+    assert full is not None  # a Packet is made only for defined frame types
+    return full
+
+
 def _csv_line(cells: list[Any], terminator: str = "") -> bytes:
     out = io.StringIO()
     csv.writer(out, lineterminator=terminator).writerow(cells)
@@ -104,26 +115,34 @@ class CsvFiles:
     def paths(self) -> list[str]:
         return [str(f.name) for f, _ in self._files.values()]
 
-    def write(self, frame: Frame) -> None:
+    def write(self, frame: Frame | wire.Packet) -> None:
+        """A frame, or (no map: the named values need the frame) a ``wire.Packet``."""
         entry = self._files.get(frame.FRAME)
         if entry is None:
             entry = self._open(frame)
         fh, encode = entry
         fh.write(self._line(frame, encode))
 
-    def _line(self, frame: Frame, encode: wire.Encoder) -> bytes:
-        line = encode(frame.raw, frame.seq, frame.rx_time_ns)
-        if self.team_map is not None:
-            cells = self._named_cells
-            for e, v in self.team_map.pairs(frame):
-                # The map keeps each NamedValue it made, so its id names it for good.
-                text = cells.get(id(v))
-                if text is None:
-                    text = cells[id(v)] = b"," + _csv_line([named_scalar(e, v)])
-                line += text
-        return line + b"\r\n"
+    def _full(self, frame: Frame | wire.Packet) -> Frame:
+        return full_frame(frame, self.battery_scale)
 
-    def _open(self, frame: Frame) -> tuple[BinaryIO, wire.Encoder]:
+    def _line(self, frame: Frame | wire.Packet, encode: wire.Encoder) -> bytes:
+        line = encode(frame.raw, frame.seq, frame.rx_time_ns)
+        if self.team_map is None:
+            return line + b"\r\n"
+        parts = [line]
+        cells = self._named_cells
+        for e, v in self.team_map.pairs(frame):  # type: ignore[arg-type]
+            # The map keeps each NamedValue it made, so its id names it for good.
+            text = cells.get(id(v))
+            if text is None:
+                text = cells[id(v)] = b"," + _csv_line([named_scalar(e, v)])
+            parts.append(text)
+        parts.append(b"\r\n")
+        return b"".join(parts)
+
+    def _open(self, frame: Frame | wire.Packet) -> tuple[BinaryIO, wire.Encoder]:
+        frame = self._full(frame)
         header = list(flatten(json_dict(frame)))
         if self.team_map is not None:
             header += [f"named/{e.key}" for e, _ in self.team_map.pairs(frame)]
@@ -152,7 +171,7 @@ class CsvFiles:
 PACKET_PERIOD_NS = round(PACKET_PERIOD_S * 1e9)
 
 
-def frame_time_ns(frame: Frame) -> int:
+def frame_time_ns(frame: Frame | wire.Packet) -> int:
     """When a frame happened, for a timeline: its receive time, or synthesized (above)."""
     return frame.rx_time_ns or (frame.seq + 1) * PACKET_PERIOD_NS
 
@@ -434,13 +453,15 @@ class AdvantageScopeCsv:
             self._cells.append(b"," * (len(names) - 1))
         return entry[0]
 
-    def write(self, frame: Frame) -> None:
+    def write(self, frame: Frame | wire.Packet) -> None:
+        """A frame, or (no map: the named values need the frame) a ``wire.Packet``."""
         kind = frame.FRAME
         entry = self._blocks.get((frame.team, kind))
         if entry is None:
             base = topic_base(self.prefix, frame.team, kind)
             encode = wire.csv_encoder(kind, self.battery_scale, table=True)
-            if encode(frame.raw, frame.seq, frame.rx_time_ns) != _table_cells(frame):
+            if (encode(frame.raw, frame.seq, frame.rx_time_ns)
+                    != _table_cells(full_frame(frame, self.battery_scale))):
                 raise ExportError(f"{kind}: the table row does not match the message (is "
                                   f"the battery scale the one it was decoded with?)")
             self._block((frame.team, kind), [f"{base}/{p}" for p, _ in FIELDS[kind]], encode)
@@ -451,7 +472,7 @@ class AdvantageScopeCsv:
         if self.team_map is not None:
             # One column per named value, whichever frame kinds carry it (user byte 2 and
             # the relays are in all three RC frames).
-            pairs = self.team_map.pairs(frame)
+            pairs = self.team_map.pairs(frame)  # type: ignore[arg-type]
             slots = self._named_slots.get((frame.team, kind))
             if slots is None:
                 slots = self._named_slots[(frame.team, kind)] = [

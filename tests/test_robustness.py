@@ -78,6 +78,7 @@ def decode_capture(tmp_path, data: bytes) -> list:
     return frames
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["rc", "oi"])
 @pytest.mark.parametrize("seed", [11, 12])
 def test_decode_meets_the_noisy_targets(tmp_path, source: str, seed: int) -> None:

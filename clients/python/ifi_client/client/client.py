@@ -53,6 +53,7 @@ DEFAULT_QUEUE = 1024
 PIN_SILENT_S = 3.0
 #: Two sessions heard for one team within this window are reported.
 CONFLICT_WINDOW_S = 3.0
+NOTE_EVERY_S = 0.5  # how often a team's steady session refreshes its time in the window
 MAX_SESSIONS_PER_TEAM = 8
 # Queries take every reply: Zenoh's default consolidation keeps one reply per key, so any
 # session's answer could hide the gateway's.
@@ -98,6 +99,7 @@ class Sources:
         self._clock = clock
         self._heard = 0.0
         self._teams: dict[int, dict[str, float]] = {}
+        self._last: dict[int, tuple[str, float]] = {}  # team: (session, time) last noted
         self._lock = threading.Lock()
 
     def learn(self, name: str, session: str | None) -> bool:
@@ -134,6 +136,10 @@ class Sources:
 
     def _note(self, team: int, session: str) -> None:
         now = self._clock()
+        last = self._last.get(team)
+        if last is not None and last[0] == session and now - last[1] < NOTE_EVERY_S:
+            return  # the same session again: its time in the window is fresh enough
+        self._last[team] = (session, now)
         report: list[str] | None = None
         with self._lock:
             seen = self._teams.setdefault(team, {})
@@ -156,6 +162,9 @@ class Sources:
         with self._lock:
             return sorted(s for s, t in self._teams.get(team, {}).items()
                           if now - t <= CONFLICT_WINDOW_S)
+#: Keys a subscription remembers the parse of (cleared when full: keys come from the network).
+MAX_KEYS_REMEMBERED = 256
+
 #: Teams whose maps a client keeps: the table an outsider could otherwise grow.
 MAX_MAPS = 16
 
@@ -271,9 +280,16 @@ class Client:
         prefix = self.prefix
         sources = self.sources
 
+        parsed_keys: dict[str, Any] = {}  # a handful of keys repeat; bounded, as keys are input
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            parsed = keys.parse_key(prefix, key)
+            parsed = parsed_keys.get(key)
+            if parsed is None:
+                parsed = keys.parse_key(prefix, key)
+                if len(parsed_keys) >= MAX_KEYS_REMEMBERED:
+                    parsed_keys.clear()
+                parsed_keys[key] = parsed
             if not isinstance(parsed, FrameKey):
                 sub._error(f"not a telemetry key: {key!r}")
                 return

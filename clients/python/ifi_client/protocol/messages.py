@@ -618,9 +618,8 @@ def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
     frames are encoded at IFI's battery scale: a gateway run with another ``--battery-scale``
     is checked the long way (learning scales from the network would let anyone make a client
     build tables at will)."""
-    from ifi_client.protocol import wire  # wire imports this module
-    from ifi_client.protocol.packet import decode_packet
-
+    if not _FAST:
+        _load_fast()
     prefix = _FRAME_PREFIX.get(kind)
     if prefix is None or not payload.startswith(prefix):
         return None
@@ -632,9 +631,23 @@ def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
     if (t < 0 or payload[-26 - len(_RAW_TAIL):-26] != _RAW_TAIL or raw[:2] != b"\xff\xff"
             or (kind != "oi" and _RC_KINDS[(raw[11] >> 6 & 2) | (raw[7] >> 4 & 1)] != kind)):
         return None
-    if wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(raw, seq, t) != payload:
+    if _FAST[kind](raw, seq, t) != payload:
         return None
-    return decode_packet(raw, kind == "oi", seq, t)
+    return _FAST["decode"](raw, kind == "oi", seq, t)
+
+
+# The fast check's encoders, and decode_packet: loaded on first use (both modules import this
+# one), then plain lookups on a path that runs for every frame a client receives.
+_FAST: dict[str, Any] = {}
+
+
+def _load_fast() -> None:
+    from ifi_client.protocol import wire
+    from ifi_client.protocol.packet import decode_packet
+
+    for k in FRAME_KINDS:
+        _FAST[k] = wire.msgpack_encoder(k, DEFAULT_BATTERY_SCALE)
+    _FAST["decode"] = decode_packet
 
 
 def _frame_prefix(kind: str) -> bytes:

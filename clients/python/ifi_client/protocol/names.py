@@ -305,10 +305,19 @@ class TeamMap:
             v = cache[raw] = e.convert(raw)
         return v
 
+    _last_pairs: tuple[Frame | None, list[tuple[Entry, NamedValue]]] = (None, [])
+
     def pairs(self, frame: Frame) -> list[tuple[Entry, NamedValue]]:
-        """Each named value of the frame with the entry that made it."""
-        return [(e, self._value(e, c, get(frame)))
-                for e, get, c in self._by_frame.get(frame.FRAME, ())]
+        """Each named value of the frame with the entry that made it. The last frame's are
+        kept: an export writing two layouts asks twice for each frame (frames are
+        immutable)."""
+        last, out = self._last_pairs
+        if last is frame:
+            return out
+        out = [(e, self._value(e, c, get(frame))) for e, get, c in
+               self._by_frame.get(frame.FRAME, ())]
+        self._last_pairs = (frame, out)
+        return out
 
     def named(self, frame: Frame) -> list[NamedValue]:
         """The frame's named values, in canonical order (empty for a frame the map does not

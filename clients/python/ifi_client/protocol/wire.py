@@ -24,7 +24,7 @@ from __future__ import annotations
 from binascii import hexlify
 from collections.abc import Callable
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -402,3 +402,23 @@ def json_lines(battery_scale: float) -> Callable[[str, bytes, int, int], bytes]:
         return encoders[kind](raw, seq, rx_time_ns)
 
     return build
+
+
+class Packet(NamedTuple):
+    """An accepted packet with what every wire form needs and nothing decoded: what
+    ``packets`` makes for writers that take their cells from the tables above. Its fields are
+    named as a frame's, so such a writer takes either."""
+
+    FRAME: str  # the frame kind
+    team: int
+    seq: int
+    rx_time_ns: int
+    raw: bytes
+
+
+def packets(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Packet:
+    """A ``StreamDecoder`` builder that makes each packet a ``Packet``."""
+    return _new_tuple(Packet, (kind, (raw[7] & 0x0F) << 8 | raw[9], seq, rx_time_ns, raw))
+
+
+_new_tuple = tuple.__new__

@@ -2,8 +2,10 @@
 
 Each figure is printed with its ratio to a baseline measured in the same run: slicing the same
 buffer into 26-byte pieces, the least any decoder must do. Best of several rounds, on one core.
-Aim: 200,000 packets/s to message objects and 100,000/s to JSON lines (an hour of telemetry is
-144,000 packets).
+JSON lines are made as ``ifi-gateway decode`` makes them (``wire``'s tables, no objects), with
+each boundary confirmed (the command's default) and without; the old way, through message
+objects and ``json_line``, is printed beside them. Aim: 300,000 packets/s to JSON lines (an
+hour of telemetry is 144,000 packets).
 
     python bench/decode.py [--packets N] [--rounds N]
 """
@@ -11,9 +13,12 @@ Aim: 200,000 packets/s to message objects and 100,000/s to JSON lines (an hour o
 from __future__ import annotations
 
 import argparse
+import io
+import os
 import time
 
-from ifi_client.protocol.messages import Frame, json_line
+from ifi_client.protocol import wire
+from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
 from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import StreamDecoder
 
@@ -33,12 +38,33 @@ def to_objects(data: bytes) -> int:
     return n
 
 
-def to_jsonl(data: bytes) -> int:
+def via_objects(data: bytes) -> int:
     d = StreamDecoder()
     out = []
     for i in range(0, len(data), CHUNK):
         out += [json_line(x) for x in d.receive_data(data[i:i + CHUNK]) if isinstance(x, Frame)]
     return len(b"\n".join(out).splitlines())
+
+
+def lines(confirm: bool):
+    """As ``decode`` writes them: each line to a buffered sink as it is made."""
+    def run(data: bytes) -> int:
+        d = StreamDecoder(confirm=confirm, build=wire.json_lines(DEFAULT_BATTERY_SCALE))
+        sink = io.BufferedWriter(io.FileIO(os.devnull, "w"))
+        write = sink.write
+        n = 0
+        for i in range(0, len(data), CHUNK):
+            for x in d.receive_data(data[i:i + CHUNK]):
+                if type(x) is bytes:
+                    write(x)
+                    n += 1
+        for x in d.end_of_stream():
+            if type(x) is bytes:
+                write(x)
+                n += 1
+        sink.close()
+        return n
+    return run
 
 
 def best_rate(fn, data: bytes, rounds: int) -> float:
@@ -59,11 +85,15 @@ def main() -> None:
     for source in ("rc", "oi"):
         data = Simulator(source=source).stream(args.packets)
         base = best_rate(baseline, data, args.rounds)
-        objs = best_rate(to_objects, data, args.rounds)
-        jsonl = best_rate(to_jsonl, data, args.rounds)
+        rows = [("objects", best_rate(to_objects, data, args.rounds)),
+                ("JSON lines, confirmed (decode's default)", best_rate(lines(True), data,
+                                                                       args.rounds)),
+                ("JSON lines, live path", best_rate(lines(False), data, args.rounds)),
+                ("JSON lines via objects", best_rate(via_objects, data, args.rounds))]
         print(f"{source}: baseline slice {base:12,.0f} pkt/s")
-        print(f"{source}: -> objects    {objs:12,.0f} pkt/s  ratio {objs / base:.4f} of baseline")
-        print(f"{source}: -> JSON lines {jsonl:12,.0f} pkt/s  ratio {jsonl / base:.4f} of baseline")
+        for name, rate in rows:
+            print(f"{source}: -> {name:40s} {rate:10,.0f} pkt/s  ratio {rate / base:.4f} of "
+                  f"baseline")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import importlib
 import io
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -439,6 +440,7 @@ class AdvantageScopeCsv:
         except OSError as e:
             raise ExportError(f"cannot write {path}: {e.strerror}") from None
         self._columns: list[str] = []
+        self._widths: list[tuple[int, int]] = []  # (rows written before, columns) as it grew
         self._blocks: dict[tuple[int, str], tuple[int, wire.Encoder | None]] = {}
         self._cells: list[bytes] = []  # each block's latest row segment
         self._named_slots: dict[tuple[int, str], list[int]] = {}
@@ -450,6 +452,7 @@ class AdvantageScopeCsv:
         if entry is None:
             entry = self._blocks[key] = (len(self._cells), encode)
             self._columns.extend(names)
+            self._widths.append((self.rows, len(self._columns)))
             self._cells.append(b"," * (len(names) - 1))
         return entry[0]
 
@@ -487,9 +490,8 @@ class AdvantageScopeCsv:
                     text = texts[id(v)] = _csv_text(_cell(named_scalar(e, v))).encode()
                 cells[j] = text
         t = frame_time_ns(frame)
-        # Each row starts with how many columns existed when it was written (for the padding).
-        self._body.write(b"%d|%d.%06d,%s\n" % (len(self._columns), t // 1_000_000_000,
-                                               t % 1_000_000_000 // 1000, b",".join(cells)))
+        self._body.write(b"%d.%06d,%s\n" % (t // 1_000_000_000, t % 1_000_000_000 // 1000,
+                                            b",".join(cells)))
         self.rows += 1
 
     def close(self) -> None:
@@ -498,12 +500,13 @@ class AdvantageScopeCsv:
                 out.write(_csv_line(["Timestamp", *self._columns], "\n"))
                 self._body.seek(0)
                 total = len(self._columns)
-                for line in self._body:
-                    # Rows written before a later block appeared lack its columns: pad them.
-                    have, _, row = line.partition(b"|")
-                    if int(have) < total:
-                        row = row[:-1] + b"," * (total - int(have)) + b"\n"
-                    out.write(row)
+                # Rows written before the last block appeared lack its columns: pad them
+                # (a handful at the start, as frame kinds first show up); copy the rest whole.
+                for i, (first, have) in enumerate(self._widths[:-1]):
+                    for _ in range(self._widths[i + 1][0] - first):
+                        line = self._body.readline()
+                        out.write(line[:-1] + b"," * (total - have) + b"\n")
+                shutil.copyfileobj(self._body, out)
         finally:
             self._body.close()
 

@@ -14,7 +14,11 @@ CPU is every thread's time on CPU from /proc/<pid>/task/*/schedstat (nanoseconds
 alternate gateway and baseline; medians and the spread are printed. Aim: 1% of one core
 streaming, 0.2% idle, 80 MB.
 
-    python bench/footprint.py [--packets N] [--runs N]
+With ``--trickle``, each packet is written two bytes a millisecond, as a USB adapter with its
+latency timer at 1 ms hands a 19200-baud packet over (thirteen reads a packet), where the
+default writes each packet whole as a pty passes it on.
+
+    python bench/footprint.py [--packets N] [--runs N] [--trickle]
 """
 
 from __future__ import annotations
@@ -120,7 +124,19 @@ def wait_line(p: subprocess.Popen, want: str, what: str) -> None:
         raise SystemExit(f"{what} failed to start: {line!r}")
 
 
-def run_one(kind: str, packets: int, rate: float, idle_too: bool) -> dict[str, float]:
+def write_packet(fd: int, packet: bytes, trickle: bool) -> None:
+    if not trickle:
+        os.write(fd, packet)
+        return
+    t = time.monotonic()
+    for i in range(0, len(packet), 2):
+        os.write(fd, packet[i:i + 2])
+        t += 0.001
+        time.sleep(max(0.0, t - time.monotonic()))
+
+
+def run_one(kind: str, packets: int, rate: float, idle_too: bool,
+            trickle: bool = False) -> dict[str, float]:
     from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
@@ -152,7 +168,7 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool) -> dict[str, f
         c0, w0 = threads(proc.pid)
         t = time.monotonic()
         for i in range(packets):
-            os.write(master, sim.packet(i))
+            write_packet(master, sim.packet(i), trickle)
             t += 1 / rate
             time.sleep(max(0.0, t - time.monotonic()))
         c1, w1 = threads(proc.pid)
@@ -184,14 +200,16 @@ def main() -> None:
     ap.add_argument("--packets", type=int, default=400)
     ap.add_argument("--rate", type=float, default=40.0)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--trickle", action="store_true",
+                    help="write each packet two bytes a millisecond (a USB adapter at 1 ms)")
     args = ap.parse_args()
     gw: list[dict[str, float]] = []
     bare: list[dict[str, float]] = []
     bare2: list[dict[str, float]] = []
     for _ in range(args.runs):
-        gw.append(run_one("gateway", args.packets, args.rate, idle_too=True))
-        bare.append(run_one("bare", args.packets, args.rate, idle_too=False))
-        bare2.append(run_one("bare2", args.packets, args.rate, idle_too=False))
+        gw.append(run_one("gateway", args.packets, args.rate, True, args.trickle))
+        bare.append(run_one("bare", args.packets, args.rate, False, args.trickle))
+        bare2.append(run_one("bare2", args.packets, args.rate, False, args.trickle))
     session = subprocess.Popen([sys.executable, "-c", BARE_SESSION], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=ENV)
     wait_line(session, "up", "the bare session")
@@ -205,8 +223,9 @@ def main() -> None:
     def col(rows: list[dict[str, float]], key: str) -> list[float]:
         return [r[key] for r in rows]
 
-    print(f"{args.packets} packets at {args.rate:.0f} Hz, {args.runs} runs each, one subscriber "
-          f"on ifi/**; median (range)")
+    how = "two bytes a millisecond" if args.trickle else "each whole"
+    print(f"{args.packets} packets at {args.rate:.0f} Hz ({how}), {args.runs} runs each, one "
+          f"subscriber on ifi/**; median (range)")
     print(f"gateway   CPU % of a core {spread(col(gw, 'pct'))}   "
           f"us/packet {spread(col(gw, 'us_per_packet'))}")
     print(f"          wake-ups/packet {spread(col(gw, 'wakes_per_packet'))}   "

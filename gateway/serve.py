@@ -220,6 +220,7 @@ class Gateway:
         else:
             return
         self._handle(items)
+        self.source.want(self.decoder.bytes_wanted)
 
     # -- recording: a side job that must never stop the live path ---------------------------
 

@@ -21,6 +21,11 @@ from enum import Enum
 
 import serial
 
+try:
+    import termios
+except ImportError:  # Windows: no VMIN; every read returns what has arrived
+    termios = None  # type: ignore[assignment]
+
 from gateway import lowlatency
 from gateway.lowlatency import LowLatency
 from ifi_client.protocol.layout import PACKET_SIZE
@@ -39,6 +44,9 @@ log = logging.getLogger("ifi-gateway")
 READ_TIMEOUT_S = 0.2  # also how often an idle reader looks at the stop flag
 BACKOFF_START_S = 0.05
 BACKOFF_MAX_S = 0.5  # retries never slower than twice a second
+
+
+_NO_VMIN = -1  # the port has no VMIN to set (a socket URL) or refused it
 
 
 class SourceError(Exception):
@@ -69,6 +77,10 @@ class Source:
 
     def wake(self) -> None:
         """Make a read that is blocked return now (called when the gateway stops)."""
+
+    def want(self, count: int) -> None:
+        """The decoder needs ``count`` more bytes before it can make anything of them: a
+        source may hold its next read until they are there (fewer wake-ups), never longer."""
 
     def read(self) -> tuple[int, Chunk]:
         raise NotImplementedError
@@ -108,6 +120,7 @@ class SerialSource(Source):
         self._reset_pending = False
         self.state = SourceState.WAITING
         self.idle_timeout = None
+        self._vmin: int | None = None
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._open(first=True)
@@ -121,6 +134,7 @@ class SerialSource(Source):
         except (serial.SerialException, OSError, ValueError) as e:
             return self._open_failed(e, first)
         self._port = port
+        self._vmin = None  # pyserial configured the port afresh
         self.low_latency = lowlatency.request(port, self.url)
         if self.state is not SourceState.OPEN:
             log.info("%s: open at %d baud", self.url, self.baud)
@@ -191,6 +205,27 @@ class SerialSource(Source):
             self._lost(str(e) or type(e).__name__)
             return time.time_ns(), b""
         return time.time_ns(), data
+
+    def want(self, count: int) -> None:
+        """Set the tty's VMIN (with VTIME 0, Linux's select then reports a tty readable only
+        once that many bytes are in): a packet that a USB adapter hands over two bytes a
+        millisecond wakes the reader once, at its last byte, not thirteen times. A socket URL,
+        or a device that refuses, keeps waking for every byte."""
+        port = self._port
+        count = max(1, min(count, 255))
+        if port is None or count == self._vmin or self._vmin == _NO_VMIN:
+            return
+        fd = getattr(port, "fd", None)
+        try:
+            if fd is None or termios is None:
+                raise OSError("no tty")
+            attr = termios.tcgetattr(fd)
+            attr[6][termios.VMIN] = count
+            attr[6][termios.VTIME] = 0
+            termios.tcsetattr(fd, termios.TCSANOW, attr)
+            self._vmin = count
+        except (OSError, termios.error):
+            self._vmin = _NO_VMIN
 
     def wake(self) -> None:
         try:

@@ -561,3 +561,24 @@ def test_memory_stays_bounded_while_phases_are_undecided() -> None:
         assert len(d._buf) <= BACKFILL_BYTES + RIVAL_WINDOW + (MAX_RIVAL_PACKETS + 1) * 26
     assert d.phase_undecided and d.stats.packets_total == 0
     check_accounting(d)
+
+
+def test_bytes_wanted_is_the_rest_of_the_next_packet_once_locked() -> None:
+    from ifi_client.protocol.stream import HEADER
+
+    data = Simulator(source="rc").stream(40)
+    d = StreamDecoder(source="rc")
+    assert d.bytes_wanted == 1  # hunting: any byte may matter
+    d.receive_data(data[:26 * 10])
+    assert d.locked and d.bytes_wanted == 26
+    d.receive_data(data[260:270])
+    assert d.bytes_wanted == 16
+    d.receive_data(data[270:286])
+    assert d.bytes_wanted == 26
+    d.receive_data(b"\x00\x00")  # no marker: the lock goes, and every byte matters again
+    assert not d.locked and d.bytes_wanted == 1
+
+    c = StreamDecoder(source="rc", confirm=True)
+    c.receive_data(data[:26 * 10])
+    assert c.locked and c.held == 1  # the last packet waits for the next one's header
+    assert c.bytes_wanted == HEADER

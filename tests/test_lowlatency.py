@@ -8,6 +8,7 @@ import os
 import tty
 from pathlib import Path
 
+import pytest
 import serial
 
 from gateway import lowlatency
@@ -51,3 +52,37 @@ def test_a_url_port_is_not_a_local_device() -> None:
         assert lowlatency.request(port, "loop://") == lowlatency.LowLatency(None, None)
     finally:
         port.close()
+
+
+@pytest.mark.e2e
+def test_a_serial_read_waits_for_the_bytes_the_decoder_wants() -> None:
+    """With VMIN set from the decoder's bytes_wanted, a packet trickling in (as a USB adapter
+    hands it over, a couple of bytes a millisecond) is one read at its last byte; asking
+    for one byte again reads whatever is there."""
+    from gateway.sources import SerialSource
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    source = SerialSource(os.ttyname(slave))
+    source.idle_timeout = 0.2  # a read with too few bytes in returns b"" after this
+    try:
+        source.want(26)
+        os.write(master, b"\xff\xff")
+        assert source.read()[1] == b""  # 2 of 26: not yet
+        os.write(master, bytes(range(24)))
+        assert source.read()[1] == b"\xff\xff" + bytes(range(24))
+        source.want(1)
+        os.write(master, b"ab")
+        assert source.read()[1] == b"ab"
+    finally:
+        source.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_url_source_ignores_what_the_decoder_wants() -> None:
+    from gateway.sources import SerialSource
+
+    source = SerialSource("socket://127.0.0.1:9")  # nothing listens: waiting, not open
+    source.want(26)  # no port, no tty: nothing to set, nothing raises
+    source.close()

@@ -278,6 +278,18 @@ class StreamDecoder:
         waiting for their boundary."""
         return len(self._held) + (self._pending is not None)
 
+    @property
+    def bytes_wanted(self) -> int:
+        """How many more bytes must arrive before ``receive_data`` can return anything new, so
+        an I/O shell may wait for that many in one read (a tty's VMIN): the rest of the next
+        packet while locked (of its header, where a packet waits for its boundary), else 1.
+        Waiting longer than that never loses a byte; it would only delay."""
+        if not self._locked or self._proving:
+            return 1
+        q = self._last_start + PACKET_SIZE  # where the next packet starts
+        end = q + (HEADER if self._pending is not None else PACKET_SIZE)
+        return max(1, min(PACKET_SIZE, end - len(self._buf)))
+
     def receive_data(
         self, data: bytes | bytearray | memoryview, rx_time_ns: int = 0
     ) -> list[Event]:

@@ -582,3 +582,42 @@ def test_bytes_wanted_is_the_rest_of_the_next_packet_once_locked() -> None:
     c.receive_data(data[:26 * 10])
     assert c.locked and c.held == 1  # the last packet waits for the next one's header
     assert c.bytes_wanted == HEADER
+
+
+class _GeneralOnly(StreamDecoder):
+    def _next_in_step(self, data, rx_time_ns):  # type: ignore[no-untyped-def]
+        return None
+
+
+def _state(d: StreamDecoder) -> tuple:
+    return (bytes(d._buf), d._base, d._pos, d._acct, d._last_start, d._chunk_ends, d.next_seq,
+            d._prev_ft, list(d._succ), d._last_pn, d.locked, d.detected, d.stats)
+
+
+@pytest.mark.parametrize("source", ["auto", "rc", "oi"])
+@pytest.mark.parametrize("sim_source", ["rc", "oi"])
+def test_the_short_live_path_leaves_what_the_general_path_leaves(source: str,
+                                                                  sim_source: str) -> None:
+    """Whole packets a read, the gateway's usual case, through the short path and through the
+    general one alone: the same events and the same state after every read, across damage,
+    noise and lost bytes that break and retake the lock."""
+    from ifi_client.protocol.simulator import FaultInjector, Faults
+
+    sim = Simulator(source=sim_source, seed=7)
+    faults = FaultInjector(Faults(noise=0.02, drop=0.02, flip=0.02, marker=0.02), seed=3)
+    rng = random.Random(f"{source}-{sim_source}")
+    fast, general = StreamDecoder(source=source), _GeneralOnly(source=source)
+    shortcuts = 0
+    for i in range(3000):
+        data = faults.apply(sim.packet(i))
+        if rng.random() < 0.02:  # now and then a read that is not one packet
+            data += sim.packet(10_000 + i)[:rng.randrange(1, 26)]
+        t = 1_000 * i
+        steady = fast._steady and len(data) == 26
+        got, want = fast.receive_data(data, t), general.receive_data(data, t)
+        assert got == want, i
+        assert _state(fast) == _state(general), i
+        shortcuts += steady and fast._steady
+    assert fast.end_of_stream() == general.end_of_stream()
+    if (source, sim_source) not in (("rc", "oi"), ("oi", "rc")):  # a layout that never locks
+        assert shortcuts > 1000  # the short path did carry the stream

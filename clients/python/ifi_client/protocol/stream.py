@@ -257,6 +257,7 @@ class StreamDecoder:
         self._tied = 0
         self._tied_cands: list[int] = []
         self._eof = False
+        self._steady = False  # locked with nothing left over: see _next_in_step
 
     def _frame(self, kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Any:
         return decode_packet(raw, kind == "oi", seq, rx_time_ns, self.battery_scale)
@@ -295,15 +296,70 @@ class StreamDecoder:
     ) -> list[Event]:
         """Feed bytes that arrived at ``rx_time_ns``; returns, in stream order, a ``Frame`` for
         each packet they complete and an ``Event`` for everything else."""
-        events: list[Event] = []
+        if self._steady and len(data) == PACKET_SIZE and not self.confirm:
+            events = self._next_in_step(data, rx_time_ns)
+            if events is not None:
+                return events
+        events = []
         if not data:
             return events
+        self._steady = False
         self._buf += data
         self.stats.bytes_in += len(data)
         self._chunk_ends.append((self._base + len(self._buf), rx_time_ns))
         self._process(events, rx_time_ns)
         self._trim(events)
+        self._steady = (self._locked and not self.confirm and not self._proving
+                        and self._last_start == -1 and len(self._buf) == PACKET_SIZE - 1
+                        and self._acct == self._pos == len(self._buf)
+                        and len(self._chunk_ends) == 1
+                        and self._chunk_ends[0][0] == self._base + len(self._buf))
         return events
+
+    def _next_in_step(self, data: bytes | bytearray | memoryview,
+                      rx_time_ns: int) -> list[Event] | None:
+        """The live path's common case, short: locked, nothing left over, and the read is
+        exactly the next packet, in place and in rotation. The state it leaves is the one
+        ``_run_locked`` and ``_trim`` would (tests/test_decoder.py compares both on damaged
+        streams); anything else returns None and takes the general path."""
+        team = self.team
+        assert team is not None
+        if (data[0] != 0xFF or data[1] != 0xFF or data[CTRL_B_OFFSET] != team & 0xFF
+                or data[CTRL_A_OFFSET] & 0x0F != team >> 8
+                or data[CTRL_C_OFFSET] & 0x3F != self._channel):
+            return None
+        ft = data[CTRL_C_OFFSET] >> 6 & 2 | data[CTRL_A_OFFSET] >> 4 & 1
+        is_oi = self.detected is SourceMode.OI
+        prev = self._prev_ft
+        if self.source is SourceMode.OI:
+            if ft != self._oi_type:
+                return None
+        elif self.source is SourceMode.AUTO:
+            succ = self._succ
+            if is_oi:
+                if ft != self._oi_type:
+                    return None
+            elif succ[prev] == ft:
+                prev = ft
+            elif succ[prev] >= 0 or ft == prev:
+                return None  # the rotation broke: the general path re-proves the layout
+            else:
+                succ[prev] = prev = ft
+        self._prev_ft = prev
+        raw = bytes(data)
+        buf = self._buf
+        buf[:] = raw[1:]  # _trim keeps the packet's tail for the next marker check
+        self._base += PACKET_SIZE
+        self._chunk_ends[0] = (self._base + PACKET_SIZE - 1, rx_time_ns)
+        self._last_pn = raw[PACKET_NUMBER_OFFSET]
+        self.stats.bytes_in += PACKET_SIZE
+        seq = self.next_seq
+        self.next_seq = seq + 1
+        kind = "oi" if is_oi else RC_KINDS[ft]
+        self.stats.packets[kind] += 1
+        if kind == "undefined":
+            return [UndefinedFrameReceived(seq, team, raw, rx_time_ns)]
+        return [self.build(kind, raw, seq, rx_time_ns)]
 
     def _process(self, events: list, rx_time_ns: int) -> None:
         while True:
@@ -323,6 +379,7 @@ class StreamDecoder:
         contradict it). Held packets of an undecided ``auto`` stream are released as OI when
         three or more share one frame type, as the last mode when fewer do, else as RC."""
         events: list[Event] = []
+        self._steady = False
         self._eof = True
         try:
             self._process(events, self._chunk_ends[-1][1] if self._chunk_ends else 0)
@@ -347,6 +404,7 @@ class StreamDecoder:
     def reset(self) -> list:
         """Forget partial bytes and the lock (after a reconnect), keeping counters, sequence
         numbers and the detected mode, so no half packet is glued to new bytes."""
+        self._steady = False
         events: list[Event] = []
         if self._locked:
             self._lose_lock(events, "reset")

@@ -332,7 +332,8 @@ def _compile(pieces: list[Any], suffix: bytes = b"") -> Encoder:
                                lambda i, a=last.value, b=p.value: a(i) + b(i))
         else:
             merged.append(p)
-    env: dict[str, Any] = {"P": lambda n: msgpack.packb(n), "H": hexlify}
+    # One packer for every integer: packb would build a Packer per call.
+    env: dict[str, Any] = {"P": msgpack.Packer().pack, "H": hexlify}
     items = []
     for n, p in enumerate(merged):
         if isinstance(p, bytes):

@@ -148,6 +148,18 @@ def summary(lat_ns: list[int]) -> tuple[float, float]:
     return statistics.median(ms), ms[min(len(ms) - 1, int(len(ms) * 0.99))]
 
 
+def write_paced(fd: int, packets: list[bytes], rate: float) -> dict[int, int]:
+    """Write each packet whole at ``rate`` a second; returns when each one's write returned."""
+    sent: dict[int, int] = {}
+    t = time.monotonic()
+    for i, packet in enumerate(packets):
+        os.write(fd, packet)
+        sent[i] = now_ns()
+        t += 1 / rate
+        time.sleep(max(0.0, t - time.monotonic()))
+    return sent
+
+
 def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
     from ifi_client.protocol.simulator import Simulator
 
@@ -163,13 +175,7 @@ def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
         sub = spawn("sub-gateway", str(port), str(count + WARMUP))
         ready(sub)
         time.sleep(0.5)
-        sent: dict[int, int] = {}
-        t = time.monotonic()
-        for i in range(count + WARMUP):
-            os.write(master, sim.packet(i))
-            sent[i] = now_ns()
-            t += 1 / rate
-            time.sleep(max(0.0, t - time.monotonic()))
+        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate)
         out, _ = sub.communicate(timeout=60)
         got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
     finally:
@@ -210,13 +216,8 @@ def measure_pty_floor(count: int, rate: float, size: int) -> list[int]:
         sub = spawn("sub-raw", str(port), str(count))
         ready(sub)
         time.sleep(0.5)
-        sent: dict[int, int] = {}
-        t = time.monotonic()
-        for i in range(count):
-            os.write(master, i.to_bytes(8, "little") + bytes(18))
-            sent[i] = now_ns()
-            t += 1 / rate
-            time.sleep(max(0.0, t - time.monotonic()))
+        sent = write_paced(master, [i.to_bytes(8, "little") + bytes(18) for i in range(count)],
+                           rate)
         out, _ = sub.communicate(timeout=60)
         got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
     finally:

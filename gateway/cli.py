@@ -124,8 +124,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
             writers = [export.McapFile(args.output or stem + ".mcap", team_map)]
     except export.ExportError as e:
         raise UsageError(str(e)) from None
-    write = writers[0].write if len(writers) == 1 else (
-        lambda frame: [w.write(frame) for w in writers])
+    write = writers[0].write if len(writers) == 1 else _both(writers[0].write, writers[1].write)
     try:
         # CSV without a map takes its cells from the packet's bytes: no frame objects.
         build = wire.packets if args.format == "csv" and team_map is None else None
@@ -144,6 +143,14 @@ def cmd_decode(args: argparse.Namespace) -> int:
         if paths:
             print("wrote " + ", ".join(paths), file=sys.stderr)
     return report("ifi-gateway", args.file, decoder, damage, quiet=True)
+
+
+def _both(first: Any, second: Any) -> Any:
+    """One call writing a frame to two writers (CSV's two layouts), 150,000 times an hour."""
+    def write(frame: Any) -> None:
+        first(frame)
+        second(frame)
+    return write
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

@@ -122,15 +122,17 @@ class CsvFiles:
         if entry is None:
             entry = self._open(frame)
         fh, encode = entry
-        fh.write(self._line(frame, encode))
+        fh.write(encode(frame.raw, frame.seq, frame.rx_time_ns) if self.team_map is None
+                 else self._line(frame, encode))
 
     def _full(self, frame: Frame | wire.Packet) -> Frame:
         return full_frame(frame, self.battery_scale)
 
     def _line(self, frame: Frame | wire.Packet, encode: wire.Encoder) -> bytes:
+        """The row, line ending included (without a map the encoder writes it)."""
         line = encode(frame.raw, frame.seq, frame.rx_time_ns)
         if self.team_map is None:
-            return line + b"\r\n"
+            return line
         parts = [line]
         cells = self._named_cells
         for e, v in self.team_map.pairs(frame):  # type: ignore[arg-type]
@@ -147,7 +149,8 @@ class CsvFiles:
         header = list(flatten(json_dict(frame)))
         if self.team_map is not None:
             header += [f"named/{e.key}" for e, _ in self.team_map.pairs(frame)]
-        encode = wire.csv_encoder(frame.FRAME, self.battery_scale)
+        encode = wire.csv_encoder(frame.FRAME, self.battery_scale,
+                                  end=b"\r\n" if self.team_map is None else b"")
         want = _csv_line(csv_cells(frame, self.team_map), "\r\n")
         if self._line(frame, encode) != want:
             raise ExportError(f"{frame.FRAME}: the CSV row does not match the message (is the "
@@ -489,7 +492,7 @@ class AdvantageScopeCsv:
                 if text is None:
                     text = texts[id(v)] = _csv_text(_cell(named_scalar(e, v))).encode()
                 cells[j] = text
-        t = frame_time_ns(frame)
+        t = frame.rx_time_ns or (frame.seq + 1) * PACKET_PERIOD_NS  # frame_time_ns, inlined
         self._body.write(b"%d.%06d,%s\n" % (t // 1_000_000_000, t % 1_000_000_000 // 1000,
                                             b",".join(cells)))
         self.rows += 1

@@ -48,6 +48,7 @@ def check(raw: bytes, kind: str, seq: int, t: int, scale: float) -> None:
     assert wire.json_encoder(kind, scale)(raw, seq, t) == json_line(frame)
     assert wire.json_encoder(kind, scale, True)(raw, seq, t) == json_line(frame) + b"\n"
     assert wire.csv_encoder(kind, scale)(raw, seq, t) == csv_row(frame)
+    assert wire.csv_encoder(kind, scale, end=b"\r\n")(raw, seq, t) == csv_row(frame) + b"\r\n"
     assert wire.csv_encoder(kind, scale, table=True)(raw, seq, t) == _table_cells(frame)
 
 

@@ -368,8 +368,9 @@ def json_encoder(kind: str, battery_scale: float, newline: bool = False) -> Enco
 
 
 @lru_cache(maxsize=64)
-def csv_encoder(kind: str, battery_scale: float, table: bool = False) -> Encoder:
-    """The CSV row (frame kind first, no line ending) of a packet of ``kind``; with ``table``,
+def csv_encoder(kind: str, battery_scale: float, table: bool = False,
+                end: bytes = b"") -> Encoder:
+    """The CSV row (frame kind first, then ``end``) of a packet of ``kind``; with ``table``,
     the cells of AdvantageScope's table instead (no frame kind, booleans true/false)."""
     leaves = _flat(_template(kind, battery_scale))[1 if table else 0:]
     form = _Csv(table)
@@ -378,7 +379,7 @@ def csv_encoder(kind: str, battery_scale: float, table: bool = False) -> Encoder
         if i:
             pieces.append(b",")
         form.leaf(leaf, pieces)
-    return _compile(pieces)
+    return _compile(pieces, end)
 
 
 @lru_cache(maxsize=8)

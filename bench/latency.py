@@ -23,6 +23,7 @@ import subprocess
 import sys
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -148,16 +149,60 @@ def summary(lat_ns: list[int]) -> tuple[float, float]:
     return statistics.median(ms), ms[min(len(ms) - 1, int(len(ms) * 0.99))]
 
 
-def write_paced(fd: int, packets: list[bytes], rate: float) -> dict[int, int]:
+def write_paced(fd: int, packets: list[bytes], rate: float,
+                clock: Callable[[], int] = now_ns) -> dict[int, int]:
     """Write each packet whole at ``rate`` a second; returns when each one's write returned."""
     sent: dict[int, int] = {}
     t = time.monotonic()
     for i, packet in enumerate(packets):
         os.write(fd, packet)
-        sent[i] = now_ns()
+        sent[i] = clock()
         t += 1 / rate
         time.sleep(max(0.0, t - time.monotonic()))
     return sent
+
+
+RUST_SUB = ROOT / "clients/rust/target/release/examples/latency_sub"
+
+
+def build_rust_subscriber() -> None:
+    """``--rust``: the Rust client's typed subscriber (clients/rust/examples/latency_sub.rs),
+    built in release mode (minutes the first time)."""
+    try:
+        subprocess.run(["cargo", "build", "--release", "--quiet", "--example", "latency_sub"],
+                       cwd=ROOT / "clients/rust", check=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"--rust: cannot build the Rust subscriber: {e}") from None
+
+
+def measure_rust(count: int, rate: float) -> list[int]:
+    """Through the gateway to the Rust client's typed callback (wall-clock stamps both
+    sides: Rust's monotonic clock cannot be read as a number)."""
+    from ifi_client.protocol.simulator import Simulator
+
+    sim = Simulator()
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = free_port()
+    gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial", os.ttyname(slave),
+                           "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast", "--name",
+                           "bench", "--source", "rc", "--log-level", "warning"], env=ENV)
+    try:
+        time.sleep(1.5)
+        sub = subprocess.Popen([str(RUST_SUB), f"tcp/127.0.0.1:{port}", str(count + WARMUP)],
+                               stdout=subprocess.PIPE, text=True)
+        ready(sub)
+        time.sleep(0.5)
+        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate,
+                           time.time_ns)
+        out, _ = sub.communicate(timeout=60)
+        got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+    finally:
+        gw.terminate()
+        gw.wait(timeout=10)
+        os.close(master)
+        os.close(slave)
+    return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
 
 
 def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
@@ -243,7 +288,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=400)
     ap.add_argument("--rate", type=float, default=40.0)
+    ap.add_argument("--rust", action="store_true",
+                    help="also through the gateway to the Rust client (builds it with cargo)")
     args = ap.parse_args()
+    if args.rust:
+        build_rust_subscriber()
     from ifi_client.protocol.packet import decode_packet
     from ifi_client.protocol.simulator import Simulator
 
@@ -268,6 +317,10 @@ def main() -> None:
           f"(the rest is the serial device's wake-up)")
     print(f"ratio gateway/raw: median {gm / rm:.2f}x  p99 {gp / rp:.2f}x")
     print(f"ratio gateway/pty loop: median {gm / fm:.2f}x  p99 {gp / fp:.2f}x")
+    if args.rust:
+        um, up = summary(measure_rust(args.packets, args.rate))
+        print(f"gateway to the Rust client's typed callback: median {um:6.3f} ms  p99 {up:6.3f} "
+              f"ms; ratio to raw Zenoh: median {um / rm:.2f}x  p99 {up / rp:.2f}x")
     lost = args.packets - len(gw_lat)
     if lost:
         print(f"note: {lost} gateway messages not received")

@@ -15,6 +15,7 @@ hop and a publisher woken from idle are what it adds to raw Zenoh. Aim: gateway 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import socket
@@ -23,8 +24,9 @@ import subprocess
 import sys
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
@@ -175,12 +177,9 @@ def build_rust_subscriber() -> None:
         raise SystemExit(f"--rust: cannot build the Rust subscriber: {e}") from None
 
 
-def measure_rust(count: int, rate: float) -> list[int]:
-    """Through the gateway to the Rust client's typed callback (wall-clock stamps both
-    sides: Rust's monotonic clock cannot be read as a number)."""
-    from ifi_client.protocol.simulator import Simulator
-
-    sim = Simulator()
+@contextlib.contextmanager
+def gateway_on_pty() -> Iterator[tuple[int, int]]:
+    """A gateway subprocess reading a fresh pty: yields (the pty's writing end, its port)."""
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
@@ -189,45 +188,45 @@ def measure_rust(count: int, rate: float) -> list[int]:
                            "bench", "--source", "rc", "--log-level", "warning"], env=ENV)
     try:
         time.sleep(1.5)
-        sub = subprocess.Popen([str(RUST_SUB), f"tcp/127.0.0.1:{port}", str(count + WARMUP)],
-                               stdout=subprocess.PIPE, text=True)
-        ready(sub)
-        time.sleep(0.5)
-        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate,
-                           time.time_ns)
-        out, _ = sub.communicate(timeout=60)
-        got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+        yield master, port
     finally:
         gw.terminate()
         gw.wait(timeout=10)
         os.close(master)
         os.close(slave)
+
+
+def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate: float,
+                    clock: Callable[[], int]) -> tuple[dict[int, int], dict[int, Any]]:
+    """Packets through a gateway to the subscriber ``sub_argv(port, count)`` starts: (write
+    times, what the subscriber printed for each seq)."""
+    from ifi_client.protocol.simulator import Simulator
+
+    sim = Simulator()
+    with gateway_on_pty() as (master, port):
+        sub = subprocess.Popen(sub_argv(port, count + WARMUP), stdout=subprocess.PIPE,
+                               text=True, env=ENV)
+        ready(sub)
+        time.sleep(0.5)
+        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate, clock)
+        out, _ = sub.communicate(timeout=60)
+    got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+    return sent, got
+
+
+def measure_rust(count: int, rate: float) -> list[int]:
+    """Through the gateway to the Rust client's typed callback (wall-clock stamps both
+    sides: Rust's monotonic clock cannot be read as a number)."""
+    sent, got = through_gateway(
+        lambda port, n: [str(RUST_SUB), f"tcp/127.0.0.1:{port}", str(n)], count, rate,
+        time.time_ns)
     return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
 
 
 def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
-    from ifi_client.protocol.simulator import Simulator
-
-    sim = Simulator()
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    port = free_port()
-    gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial", os.ttyname(slave),
-                           "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast", "--name",
-                           "bench", "--source", "rc", "--log-level", "warning"], env=ENV)
-    try:
-        time.sleep(1.5)
-        sub = spawn("sub-gateway", str(port), str(count + WARMUP))
-        ready(sub)
-        time.sleep(0.5)
-        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate)
-        out, _ = sub.communicate(timeout=60)
-        got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
-    finally:
-        gw.terminate()
-        gw.wait(timeout=10)
-        os.close(master)
-        os.close(slave)
+    sent, got = through_gateway(
+        lambda port, n: [sys.executable, __file__, "sub-gateway", str(port), str(n)], count,
+        rate, now_ns)
     timed = [i for i in range(WARMUP, count + WARMUP) if i in got]
     lat = [got[i][0] - sent[i] for i in timed]
     after_read = [got[i][1] for i in timed]  # from the gateway's read returning to the callback

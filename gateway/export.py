@@ -125,9 +125,6 @@ class CsvFiles:
         fh.write(encode(frame.raw, frame.seq, frame.rx_time_ns) if self.team_map is None
                  else self._line(frame, encode))
 
-    def _full(self, frame: Frame | wire.Packet) -> Frame:
-        return full_frame(frame, self.battery_scale)
-
     def _line(self, frame: Frame | wire.Packet, encode: wire.Encoder) -> bytes:
         """The row, line ending included (without a map the encoder writes it)."""
         line = encode(frame.raw, frame.seq, frame.rx_time_ns)
@@ -145,7 +142,7 @@ class CsvFiles:
         return b"".join(parts)
 
     def _open(self, frame: Frame | wire.Packet) -> tuple[BinaryIO, wire.Encoder]:
-        frame = self._full(frame)
+        frame = full_frame(frame, self.battery_scale)
         header = list(flatten(json_dict(frame)))
         if self.team_map is not None:
             header += [f"named/{e.key}" for e, _ in self.team_map.pairs(frame)]

@@ -129,6 +129,19 @@ def gateway(tmp_path: Path, router: int) -> Iterator[GatewayProc]:
         gw.stop()
 
 
+def speak_for_the_gateway(evil: zenoh.Session, fake: StatusFrame) -> tuple[Any, Any]:
+    """What a session can declare to answer for team 1234 with ``fake``: a cache late
+    joiners are sent (its one sample put), and a queryable that replies to every query."""
+    cache = zenoh.ext.declare_advanced_publisher(
+        evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
+        cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
+    cache.put(fake.to_msgpack())
+    queryable = evil.declare_queryable(
+        "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
+                                    encoding=MSGPACK_ENCODING))
+    return cache, queryable
+
+
 def attacker(port: int, timestamping: bool = True) -> zenoh.Session:
     """Another laptop on the pit network: a plain session on the same router."""
     c = zenoh.Config()
@@ -193,13 +206,7 @@ def test_history_ignores_invalid_cached_samples(router, gateway) -> None:
 def test_pinned_client_ignores_another_sessions_cache_replies_and_puts(router, gateway) -> None:
     fake = forged_status()
     with attacker(router) as evil:
-        cache = zenoh.ext.declare_advanced_publisher(
-            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
-            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
-        cache.put(fake.to_msgpack())
-        queryable = evil.declare_queryable(
-            "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
-                                        encoding=MSGPACK_ENCODING))
+        cache, queryable = speak_for_the_gateway(evil, fake)
         # Unpinned, a self-consistent forgery from a cache reaches a late joiner: the checks
         # cannot catch it, but the client says that two sessions publish for team 1234.
         with client(router) as plain:
@@ -384,13 +391,7 @@ def test_profile_denies_an_insider_speaking_for_the_gateway(profile, secure_gate
         # cache, a queryable's replies, liveliness tokens.
         for _ in range(20):
             evil.put("ifi/1234/status", fake.to_msgpack(), encoding=MSGPACK_ENCODING)
-        cache = zenoh.ext.declare_advanced_publisher(
-            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
-            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
-        cache.put(fake.to_msgpack())
-        queryable = evil.declare_queryable(
-            "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
-                                        encoding=MSGPACK_ENCODING))
+        cache, queryable = speak_for_the_gateway(evil, fake)
         tokens = [evil.liveliness().declare_token(k)
                   for k in ("ifi/gateway/evil", "ifi/gateway/evil/health")]
         n = len(got)
@@ -520,13 +521,7 @@ def test_rust_client_pinned_ignores_another_session(router, gateway) -> None:
     with attacker(router) as evil, client(router) as c:
         wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None, timeout=15,
                  what="status")
-        cache = zenoh.ext.declare_advanced_publisher(
-            evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
-            cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
-        cache.put(fake.to_msgpack())
-        queryable = evil.declare_queryable(
-            "ifi/**", lambda q: q.reply("ifi/1234/status", fake.to_msgpack(),
-                                        encoding=MSGPACK_ENCODING))
+        cache, queryable = speak_for_the_gateway(evil, fake)
         token = evil.liveliness().declare_token("ifi/gateway/evil")
         for _ in range(5):
             p = subprocess.run([*run, "--gateway", "test-gw", "--latest", "status", "--team",

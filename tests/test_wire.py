@@ -116,3 +116,11 @@ def test_a_decoder_building_json_lines_writes_what_the_frames_would() -> None:
             got += [x for x in lines.end_of_stream() if type(x) is bytes]
             assert len(want) > 250 and got == want
             assert lines.stats.packets == objects.stats.packets
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_frame_starts_with_its_prefix(kind: str) -> None:
+    raw = random_packet(random.Random(kind), kind)
+    payload = wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(raw, 300, 2**40)
+    prefix = wire.msgpack_prefix(kind)
+    assert payload.startswith(prefix) and payload[len(prefix):].startswith(b"\xcd\x01\x2c")

@@ -69,6 +69,15 @@ def frame_type(packet: bytes | bytearray, start: int = 0) -> int:
     return (packet[start + CTRL_C_OFFSET] >> 6 & 2) | (packet[start + CTRL_A_OFFSET] >> 4 & 1)
 
 
+#: The frame kind an RC packet's type bits name (``frame_type``'s codes as indices).
+RC_KINDS = ("legacy", "extended", "undefined", "status")
+
+
+def frame_kind(packet: bytes | bytearray, oi: bool) -> str:
+    """``oi`` in the OI layout (it has no type bits), else what the type bits name."""
+    return "oi" if oi else RC_KINDS[frame_type(packet)]
+
+
 def team_of(packet: bytes | bytearray, start: int = 0) -> int:
     """The team number of the packet at ``start``: CTRL_A bits 3-0, then CTRL_B."""
     return (packet[start + CTRL_A_OFFSET] & 0x0F) << 8 | packet[start + CTRL_B_OFFSET]

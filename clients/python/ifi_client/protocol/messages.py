@@ -19,6 +19,8 @@ from typing import Any, ClassVar, NamedTuple, get_type_hints
 
 import msgpack
 
+from ifi_client.protocol.layout import RC_KINDS, frame_type, team_of
+
 MSGPACK_ENCODING = "application/msgpack"
 FRAME_KINDS = ("oi", "legacy", "extended", "status")
 
@@ -581,11 +583,10 @@ def check_raw(msg: RawPacket) -> RawPacket:
     raw = msg.raw
     if raw[:2] != b"\xff\xff":
         raise MessageError(f"raw: raw does not start with the ff ff marker: {raw[:2].hex()}")
-    team = (raw[7] & 0x0F) << 8 | raw[9]
+    team = team_of(raw)
     if msg.team != team:
         raise MessageError(f"raw: field 'team' is {msg.team}, raw says {team}")
-    bits = (raw[11] >> 6 & 2) | (raw[7] >> 4 & 1)
-    said = ("legacy", "extended", "undefined", "status")[bits]
+    said = RC_KINDS[frame_type(raw)]
     if msg.frame != "oi" and msg.frame != said:
         raise MessageError(f"raw: field 'frame' is {msg.frame!r}, raw says {said!r}")
     return msg
@@ -607,7 +608,6 @@ def _uint(payload: bytes, pos: int) -> tuple[int, int]:
 _UINT_WIDTHS = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}
 _RX_TIME_KEY = msgpack.packb("rx_time_ns")
 _RAW_TAIL = msgpack.packb("raw") + b"\xc4\x1a"  # then the 26 bytes, last in every frame
-_RC_KINDS = ("legacy", "extended", "undefined", "status")
 
 
 def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
@@ -620,8 +620,11 @@ def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
     build tables at will)."""
     if not _FAST:
         _load_fast()
-    prefix = _FRAME_PREFIX.get(kind)
-    if prefix is None or not payload.startswith(prefix):
+    fast = _FAST.get(kind)
+    if fast is None:
+        return None
+    prefix, encode = fast
+    if not payload.startswith(prefix):
         return None
     seq, pos = _uint(payload, len(prefix))
     if seq < 0 or not payload.startswith(_RX_TIME_KEY, pos):
@@ -629,35 +632,26 @@ def _as_the_gateway_sent_it(payload: bytes, kind: str) -> Frame | None:
     t, pos = _uint(payload, pos + len(_RX_TIME_KEY))
     raw = payload[-26:]
     if (t < 0 or payload[-26 - len(_RAW_TAIL):-26] != _RAW_TAIL or raw[:2] != b"\xff\xff"
-            or (kind != "oi" and _RC_KINDS[(raw[11] >> 6 & 2) | (raw[7] >> 4 & 1)] != kind)):
+            or (kind != "oi" and RC_KINDS[frame_type(raw)] != kind)
+            or encode(raw, seq, t) != payload):
         return None
-    if _FAST[kind](raw, seq, t) != payload:
-        return None
-    return _FAST["decode"](raw, kind == "oi", seq, t)
+    return _decode(raw, kind == "oi", seq, t)
 
 
-# The fast check's encoders, and decode_packet: loaded on first use (both modules import this
-# one), then plain lookups on a path that runs for every frame a client receives.
-_FAST: dict[str, Any] = {}
+# The fast check's (prefix, encoder) per kind, and decode_packet: loaded on first use (both
+# modules import this one), then plain lookups on a path that runs for every frame received.
+_FAST: dict[str, tuple[bytes, Any]] = {}
+_decode: Any = None
 
 
 def _load_fast() -> None:
+    global _decode
     from ifi_client.protocol import wire
     from ifi_client.protocol.packet import decode_packet
 
+    _decode = decode_packet
     for k in FRAME_KINDS:
-        _FAST[k] = wire.msgpack_encoder(k, DEFAULT_BATTERY_SCALE)
-    _FAST["decode"] = decode_packet
-
-
-def _frame_prefix(kind: str) -> bytes:
-    """What every frame of ``kind`` starts with: the map header, its kind, the ``seq`` key."""
-    count = len(FRAME_CLASSES[kind].__dataclass_fields__) + 2  # + frame, moding_a, moding_c
-    header = bytes([0x80 | count]) if count < 16 else b"\xde" + count.to_bytes(2, "big")
-    return header + msgpack.packb("frame") + msgpack.packb(kind) + msgpack.packb("seq")
-
-
-_FRAME_PREFIX = {k: _frame_prefix(k) for k in FRAME_KINDS}
+        _FAST[k] = (wire.msgpack_prefix(k), wire.msgpack_encoder(k, DEFAULT_BATTERY_SCALE))
 
 
 def decode_message(payload: bytes, kind: str, team: int | None = None,

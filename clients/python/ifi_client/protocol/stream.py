@@ -75,10 +75,13 @@ from ifi_client.protocol.layout import (
     CTRL_C_OFFSET,
     PACKET_NUMBER_OFFSET,
     PACKET_SIZE,
+    RC_KINDS,
     SYNC,
     TYPE_UNDEFINED,
     SourceMode,
+    frame_kind,
     frame_type,
+    team_of,
 )
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Event
 from ifi_client.protocol.packet import decode_packet
@@ -96,9 +99,6 @@ HEADER = CTRL_C_OFFSET + 1  # marker and control bytes: what confirms a boundary
 FF_TEAM, FF_CHANNEL = 0xFFF, 0x3F  # what a phase made of FF bytes reads
 
 SOURCES = tuple(m.value for m in SourceMode)
-
-#: The frame kind of an RC packet by its frame-type bits.
-RC_KINDS = ("legacy", "extended", "undefined", "status")
 
 #: ``build(kind, raw, seq, rx_time_ns)``: what the decoder makes of each accepted packet of a
 #: defined frame type. The default is the typed frame (``decode_packet``); a consumer that
@@ -555,8 +555,7 @@ class StreamDecoder:
                     self._confirmed_end = offset + PACKET_SIZE
                     seq = self.next_seq
                     self.next_seq = seq + 1
-                    kind = "oi" if self.detected is SourceMode.OI else RC_KINDS[
-                        raw[CTRL_C_OFFSET] >> 6 & 2 | raw[CTRL_A_OFFSET] >> 4 & 1]
+                    kind = frame_kind(raw, self.detected is SourceMode.OI)
                     counts[kind] += 1
                     if kind == "undefined":
                         events.append(UndefinedFrameReceived(seq, team, raw, t))
@@ -929,11 +928,10 @@ class StreamDecoder:
         self._emit(seq, raw, rx_time_ns, events)
 
     def _emit(self, seq: int, raw: bytes, rx_time_ns: int, events: list) -> None:
-        kind = "oi" if self.detected is SourceMode.OI else RC_KINDS[frame_type(raw)]
+        kind = frame_kind(raw, self.detected is SourceMode.OI)
         self.stats.packets[kind] += 1
         if kind == "undefined":
-            events.append(UndefinedFrameReceived(seq, (raw[7] & 0x0F) << 8 | raw[9], raw,
-                                                 rx_time_ns))
+            events.append(UndefinedFrameReceived(seq, team_of(raw), raw, rx_time_ns))
         else:
             events.append(self.build(kind, raw, seq, rx_time_ns))
 

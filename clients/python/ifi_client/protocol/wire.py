@@ -55,6 +55,7 @@ from ifi_client.protocol.layout import (
     SWITCHES_A_OFFSET,
     SWITCHES_B_OFFSET,
     USER_BYTE2_OFFSET,
+    team_of,
 )
 from ifi_client.protocol.messages import AUX_TABLE, LEDS_TABLE, json_dumps
 
@@ -359,6 +360,19 @@ def msgpack_encoder(kind: str, battery_scale: float) -> Encoder:
     return _compile(pieces)
 
 
+def msgpack_prefix(kind: str) -> bytes:
+    """What every frame of ``kind`` starts with, up to its ``seq``: the map header, the kind,
+    the ``seq`` key (the constant the encoder's first piece holds)."""
+    pieces: list[Any] = []
+    _Msgpack().walk(_template(kind, 1.0), pieces)
+    prefix = b""
+    for p in pieces:  # constants up to the first dynamic value, seq
+        if isinstance(p, _Dyn):
+            break
+        prefix += p
+    return prefix
+
+
 @lru_cache(maxsize=64)
 def json_encoder(kind: str, battery_scale: float, newline: bool = False) -> Encoder:
     """``json_line(decode_packet(raw, ...))``, with a newline after it when asked."""
@@ -420,7 +434,7 @@ class Packet(NamedTuple):
 
 def packets(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Packet:
     """A ``StreamDecoder`` builder that makes each packet a ``Packet``."""
-    return _new_tuple(Packet, (kind, (raw[7] & 0x0F) << 8 | raw[9], seq, rx_time_ns, raw))
+    return _new_tuple(Packet, (kind, team_of(raw), seq, rx_time_ns, raw))
 
 
 _new_tuple = tuple.__new__

@@ -14,11 +14,17 @@ CPU is every thread's time on CPU from /proc/<pid>/task/*/schedstat (nanoseconds
 alternate gateway and baseline; medians and the spread are printed. Aim: 1% of one core
 streaming, 0.2% idle, 80 MB.
 
+With ``--compiled``, the same is measured for a compiled loop (clients/rust/examples/
+live_floor.rs, built in release mode): it reads the pty, decodes with the Rust crate's
+StreamDecoder and puts the frame and the raw packet on the gateway's keys with the gateway's
+publisher settings. It shows how much of the floor is Python and how much is the wake-up and
+Zenoh's own put, which any implementation pays.
+
 With ``--trickle``, each packet is written two bytes a millisecond, as a USB adapter with its
 latency timer at 1 ms hands a 19200-baud packet over (thirteen reads a packet), where the
 default writes each packet whole as a pty passes it on.
 
-    python bench/footprint.py [--packets N] [--runs N] [--trickle]
+    python bench/footprint.py [--packets N] [--runs N] [--trickle] [--compiled]
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ import tty
 from pathlib import Path
 
 ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
+ROOT = Path(__file__).resolve().parent.parent
+COMPILED = ROOT / "clients/rust/target/release/examples/live_floor"
 
 SUBSCRIBER = """
 import json, sys, time, zenoh
@@ -148,6 +156,10 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool,
         proc = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
                                  os.ttyname(slave), "--listen", ep, "--no-multicast", "--name",
                                  "bench", "--log-level", "warning"], env=ENV)
+    elif kind == "compiled":
+        proc = subprocess.Popen([str(COMPILED), os.ttyname(slave), ep], stdout=subprocess.PIPE,
+                                text=True)
+        wait_line(proc, "ready", "the compiled loop")
     else:
         puts = "2" if kind == "bare2" else "1"
         proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, os.ttyname(slave), ep, puts],
@@ -191,6 +203,16 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool,
     return out
 
 
+def build_compiled() -> None:
+    """``--compiled``: clients/rust/examples/live_floor.rs in release mode (minutes the first
+    time)."""
+    try:
+        subprocess.run(["cargo", "build", "--release", "--quiet", "--example", "live_floor"],
+                       cwd=ROOT / "clients/rust", check=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"--compiled: cannot build the compiled loop: {e}") from None
+
+
 def spread(values: list[float]) -> str:
     return f"{statistics.median(values):6.2f} (range {min(values):.2f}-{max(values):.2f})"
 
@@ -202,7 +224,12 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--trickle", action="store_true",
                     help="write each packet two bytes a millisecond (a USB adapter at 1 ms)")
+    ap.add_argument("--compiled", action="store_true",
+                    help="also a compiled read-decode-put loop (builds it with cargo)")
     args = ap.parse_args()
+    if args.compiled:
+        build_compiled()
+    compiled: list[dict[str, float]] = []
     gw: list[dict[str, float]] = []
     bare: list[dict[str, float]] = []
     bare2: list[dict[str, float]] = []
@@ -210,6 +237,8 @@ def main() -> None:
         gw.append(run_one("gateway", args.packets, args.rate, True, args.trickle))
         bare.append(run_one("bare", args.packets, args.rate, False, args.trickle))
         bare2.append(run_one("bare2", args.packets, args.rate, False, args.trickle))
+        if args.compiled:
+            compiled.append(run_one("compiled", args.packets, args.rate, False, args.trickle))
     session = subprocess.Popen([sys.executable, "-c", BARE_SESSION], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=ENV)
     wait_line(session, "up", "the bare session")
@@ -236,6 +265,12 @@ def main() -> None:
           f"samples delivered/packet {spread(col(bare, 'samples_per_packet'))}")
     print(f"bare loop, two puts a read: CPU % of a core {spread(col(bare2, 'pct'))}   "
           f"wake-ups/packet {spread(col(bare2, 'wakes_per_packet'))}")
+    if compiled:
+        print(f"compiled loop (Rust: read, decode, put frame and raw): CPU % of a core "
+              f"{spread(col(compiled, 'pct'))}   wake-ups/packet "
+              f"{spread(col(compiled, 'wakes_per_packet'))}")
+        print(f"ratio compiled loop/bare loop putting twice: "
+              f"{spread([c['pct'] / b['pct'] for c, b in zip(compiled, bare2)])}")
     ratios = [g["pct"] / b["pct"] for g, b in zip(gw, bare)]
     print(f"ratio gateway/bare loop: {spread(ratios)}")
     ratios2 = [g["pct"] / b["pct"] for g, b in zip(gw, bare2)]

@@ -9,7 +9,12 @@ each read (as large as a frame) to a plain subscriber, no decoding on either sid
 hop and a publisher woken from idle are what it adds to raw Zenoh. Aim: gateway median within
 1.3x of raw Zenoh, p99 under 3 ms.
 
-    python bench/latency.py [--packets N] [--rate HZ]
+``--rust`` also times the path to the Rust client's typed callback (examples/latency_sub.rs);
+``--compiled`` replaces the gateway by the compiled read-decode-put loop
+(examples/live_floor.rs: the Rust crate's decoder and the gateway's publisher settings, nothing
+else), to show what a compiled live path would give each client.
+
+    python bench/latency.py [--packets N] [--rate HZ] [--rust] [--compiled]
 """
 
 from __future__ import annotations
@@ -165,28 +170,40 @@ def write_paced(fd: int, packets: list[bytes], rate: float,
 
 
 RUST_SUB = ROOT / "clients/rust/target/release/examples/latency_sub"
+COMPILED = ROOT / "clients/rust/target/release/examples/live_floor"
 
 
-def build_rust_subscriber() -> None:
-    """``--rust``: the Rust client's typed subscriber (clients/rust/examples/latency_sub.rs),
-    built in release mode (minutes the first time)."""
-    try:
-        subprocess.run(["cargo", "build", "--release", "--quiet", "--example", "latency_sub"],
-                       cwd=ROOT / "clients/rust", check=True)
-    except (OSError, subprocess.CalledProcessError) as e:
-        raise SystemExit(f"--rust: cannot build the Rust subscriber: {e}") from None
+def build_examples(flag: str, *names: str) -> None:
+    """Release builds of the Rust examples a flag needs (minutes the first time):
+    ``latency_sub`` is the Rust client's typed subscriber, ``live_floor`` the compiled
+    read-decode-put loop."""
+    for name in names:
+        try:
+            subprocess.run(["cargo", "build", "--release", "--quiet", "--example", name],
+                           cwd=ROOT / "clients/rust", check=True)
+        except (OSError, subprocess.CalledProcessError) as e:
+            raise SystemExit(f"{flag}: cannot build the Rust example {name}: {e}") from None
 
 
 @contextlib.contextmanager
-def gateway_on_pty() -> Iterator[tuple[int, int]]:
-    """A gateway subprocess reading a fresh pty: yields (the pty's writing end, its port)."""
+def gateway_on_pty(compiled: bool = False) -> Iterator[tuple[int, int]]:
+    """A gateway subprocess (or, ``compiled``, the compiled loop) reading a fresh pty: yields
+    (the pty's writing end, its port)."""
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
-    gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial", os.ttyname(slave),
-                           "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast", "--name",
-                           "bench", "--source", "rc", "--log-level", "warning"], env=ENV)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    if compiled:
+        gw = subprocess.Popen([str(COMPILED), os.ttyname(slave), endpoint],
+                              stdout=subprocess.PIPE, text=True)
+    else:
+        gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
+                               os.ttyname(slave), "--listen", endpoint, "--no-multicast",
+                               "--name", "bench", "--source", "rc", "--log-level", "warning"],
+                              env=ENV)
     try:
+        if compiled:
+            ready(gw)
         time.sleep(1.5)
         yield master, port
     finally:
@@ -197,13 +214,15 @@ def gateway_on_pty() -> Iterator[tuple[int, int]]:
 
 
 def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate: float,
-                    clock: Callable[[], int]) -> tuple[dict[int, int], dict[int, Any]]:
-    """Packets through a gateway to the subscriber ``sub_argv(port, count)`` starts: (write
-    times, what the subscriber printed for each seq)."""
+                    clock: Callable[[], int], compiled: bool = False,
+                    ) -> tuple[dict[int, int], dict[int, Any]]:
+    """Packets through a gateway (or the compiled loop) to the subscriber
+    ``sub_argv(port, count)`` starts: (write times, what the subscriber printed for each
+    seq)."""
     from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
-    with gateway_on_pty() as (master, port):
+    with gateway_on_pty(compiled) as (master, port):
         sub = subprocess.Popen(sub_argv(port, count + WARMUP), stdout=subprocess.PIPE,
                                text=True, env=ENV)
         ready(sub)
@@ -214,19 +233,20 @@ def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate:
     return sent, got
 
 
-def measure_rust(count: int, rate: float) -> list[int]:
+def measure_rust(count: int, rate: float, compiled: bool = False) -> list[int]:
     """Through the gateway to the Rust client's typed callback (wall-clock stamps both
     sides: Rust's monotonic clock cannot be read as a number)."""
     sent, got = through_gateway(
         lambda port, n: [str(RUST_SUB), f"tcp/127.0.0.1:{port}", str(n)], count, rate,
-        time.time_ns)
+        time.time_ns, compiled)
     return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
 
 
-def measure_gateway(count: int, rate: float) -> tuple[list[int], list[int]]:
+def measure_gateway(count: int, rate: float,
+                    compiled: bool = False) -> tuple[list[int], list[int]]:
     sent, got = through_gateway(
         lambda port, n: [sys.executable, __file__, "sub-gateway", str(port), str(n)], count,
-        rate, now_ns)
+        rate, now_ns, compiled)
     timed = [i for i in range(WARMUP, count + WARMUP) if i in got]
     lat = [got[i][0] - sent[i] for i in timed]
     after_read = [got[i][1] for i in timed]  # from the gateway's read returning to the callback
@@ -289,9 +309,14 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=40.0)
     ap.add_argument("--rust", action="store_true",
                     help="also through the gateway to the Rust client (builds it with cargo)")
+    ap.add_argument("--compiled", action="store_true",
+                    help="also through the compiled read-decode-put loop instead of the gateway "
+                         "(builds it with cargo)")
     args = ap.parse_args()
     if args.rust:
-        build_rust_subscriber()
+        build_examples("--rust", "latency_sub")
+    if args.compiled:
+        build_examples("--compiled", "live_floor")
     from ifi_client.protocol.packet import decode_packet
     from ifi_client.protocol.simulator import Simulator
 
@@ -320,6 +345,14 @@ def main() -> None:
         um, up = summary(measure_rust(args.packets, args.rate))
         print(f"gateway to the Rust client's typed callback: median {um:6.3f} ms  p99 {up:6.3f} "
               f"ms; ratio to raw Zenoh: median {um / rm:.2f}x  p99 {up / rp:.2f}x")
+    if args.compiled:
+        cm, cp = summary(measure_gateway(args.packets, args.rate, compiled=True)[0])
+        print(f"compiled loop to the Python client's typed callback: median {cm:6.3f} ms  p99 "
+              f"{cp:6.3f} ms; ratio to raw Zenoh: median {cm / rm:.2f}x  p99 {cp / rp:.2f}x")
+        if args.rust:
+            km, kp = summary(measure_rust(args.packets, args.rate, compiled=True))
+            print(f"compiled loop to the Rust client's typed callback: median {km:6.3f} ms  p99 "
+                  f"{kp:6.3f} ms; ratio to raw Zenoh: median {km / rm:.2f}x  p99 {kp / rp:.2f}x")
     lost = args.packets - len(gw_lat)
     if lost:
         print(f"note: {lost} gateway messages not received")

@@ -1,0 +1,104 @@
+//! A compiled read-decode-publish loop, for bench/footprint.py's compiled floor: reads a tty,
+//! decodes with the crate's StreamDecoder and puts each frame and raw packet on the gateway's
+//! keys with the gateway's publisher settings. No health, no recording, no reconnect: the cost
+//! of the live path alone, in compiled code.
+//!
+//!     cargo run --release --example live_floor -- TTY ENDPOINT
+
+use std::collections::HashMap;
+use std::io::{Read, Write};
+use std::process::ExitCode;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use ifi_client::messages::RawPacket;
+use ifi_client::{Event, Mode, StreamDecoder};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig};
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().collect();
+    let (Some(tty), Some(endpoint)) = (args.get(1), args.get(2)) else {
+        eprintln!("usage: live_floor TTY ENDPOINT");
+        return ExitCode::from(2);
+    };
+    let mut port = match std::fs::File::open(tty) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("live_floor: {tty}: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", format!("[\"{endpoint}\"]")),
+        ("connect/endpoints", "[]".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("timestamping/enabled", "true".to_string()),
+    ] {
+        if let Err(e) = config.insert_json5(k, &v) {
+            eprintln!("live_floor: {k}: {e}");
+            return ExitCode::from(2);
+        }
+    }
+    let session = match zenoh::open(config).wait() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("live_floor: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let mut pubs = HashMap::new();
+    let mut decoder = StreamDecoder::new(Mode::Auto);
+    let mut buf = [0u8; 4096];
+    println!("ready");
+    let _ = std::io::stdout().flush();
+    loop {
+        let n = match port.read(&mut buf) {
+            Ok(0) | Err(_) => return ExitCode::SUCCESS,
+            Ok(n) => n,
+        };
+        let t = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        for event in decoder.receive_data(&buf[..n], t) {
+            let Event::Frame(frame) = event else { continue };
+            let team = frame.team();
+            let raw = RawPacket {
+                seq: frame.seq(),
+                rx_time_ns: t,
+                frame: frame.kind().as_str().to_string(),
+                team,
+                raw: frame.raw().to_vec(),
+            };
+            let raw = ifi_client::Message::Raw(raw).to_msgpack();
+            for (key, payload) in [
+                (
+                    format!("ifi/{team}/{}", frame.kind().as_str()),
+                    frame.to_msgpack(),
+                ),
+                (format!("ifi/{team}/raw"), raw),
+            ] {
+                if !pubs.contains_key(&key) {
+                    let declared = session
+                        .declare_publisher(key.clone())
+                        .encoding("application/msgpack")
+                        .congestion_control(CongestionControl::Drop)
+                        .priority(Priority::InteractiveHigh)
+                        .cache(CacheConfig::default().max_samples(1))
+                        .publisher_detection()
+                        .wait();
+                    match declared {
+                        Ok(p) => pubs.insert(key.clone(), p),
+                        Err(e) => {
+                            eprintln!("live_floor: {key}: {e}");
+                            return ExitCode::from(1);
+                        }
+                    };
+                }
+                let _ = pubs[&key].put(payload).wait();
+            }
+        }
+    }
+}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from pathlib import Path
 
 import pytest
 from conftest import chunk_sizes, feed
@@ -621,3 +622,57 @@ def test_the_short_live_path_leaves_what_the_general_path_leaves(source: str,
     assert fast.end_of_stream() == general.end_of_stream()
     if (source, sim_source) not in (("rc", "oi"), ("oi", "rc")):  # a layout that never locks
         assert shortcuts > 1000  # the short path did carry the stream
+
+
+class _HuntsEveryRead(StreamDecoder):
+    """Hunts on every read and checks every run from its start, as before hunts waited for
+    the bytes they need and remembered the runs they checked."""
+
+    def _hunt_waits(self) -> bool:
+        return False
+
+    def _valid_run(self, p, limit, partial=False):  # type: ignore[no-untyped-def]
+        self._forget_runs()
+        return super()._valid_run(p, limit, partial)
+
+    def _steps(self, p, count):  # type: ignore[no-untyped-def]
+        self._forget_runs()
+        return super()._steps(p, count)
+
+
+_CAPTURES = Path(__file__).parent / "captures"
+
+
+@pytest.mark.parametrize("capture", sorted(p.name for p in _CAPTURES.glob("*.bin")))
+def test_a_hunt_that_waits_for_bytes_decides_what_hunting_every_read_decides(
+        capture: str) -> None:
+    """Every capture in reads of 1 to 30 bytes: the same events after every read, and the same
+    state, as a decoder that hunts on every read and checks every run afresh; so waiting
+    for the bytes a hunt needs delays nothing and remembering runs changes no answer."""
+    data = (_CAPTURES / capture).read_bytes()
+    rng = random.Random(capture)
+    for source in ("auto", "rc", "oi"):
+        waits, every = StreamDecoder(source=source), _HuntsEveryRead(source=source)
+        i = 0
+        while i < len(data):
+            n = rng.randint(1, 30)
+            chunk = data[i:i + n]
+            assert waits.receive_data(chunk, i) == every.receive_data(chunk, i), (source, i)
+            assert _state(waits) == _state(every), (source, i)
+            assert waits.phase_undecided == every.phase_undecided
+            i += n
+        assert waits.end_of_stream() == every.end_of_stream()
+
+
+def test_a_hunt_asks_for_the_bytes_it_waits_for() -> None:
+    """Undecided rival phases: between the points where a check can go on, the decoder asks
+    for more than one byte (a tty's VMIN), and never for more than a packet."""
+    data = (_CAPTURES / "oi-idle-packet-number-constant-undecided.bin").read_bytes()
+    d = StreamDecoder()
+    wanted = []
+    for i in range(len(data)):
+        d.receive_data(data[i:i + 1], i)
+        wanted.append(d.bytes_wanted)
+    assert d.phase_undecided
+    assert max(wanted) <= 26
+    assert sum(w > 1 for w in wanted) > len(data) // 4

@@ -206,6 +206,8 @@ class _NeedData:
 
 
 NEED_DATA: Final = _NeedData()
+_NO_WATCH = 1 << 62  # no check of the hunt ran out of bytes
+MAX_RUNS_KNOWN = 512  # runs remembered while hunting; noise makes one per marker it holds
 _TIE: Final = "tie"
 
 Score = tuple[bool, int, int, int, bool]
@@ -258,6 +260,15 @@ class StreamDecoder:
         self._tied_cands: list[int] = []
         self._eof = False
         self._steady = False  # locked with nothing left over: see _next_in_step
+        # Hunting: the stream offset the buffer must reach before a hunt can decide anything
+        # the last one did not (where its checks ran out of bytes); 0: hunt on any byte.
+        self._hunt_at = 0
+        self._watch = _NO_WATCH  # during a hunt, the earliest index where a check ran out
+        # Runs checked while hunting, by stream offset: (packets checked, team, channel, first
+        # frame type, broken). Forgotten at every lock and layout decision, which change the
+        # rules a run is checked by.
+        self._runs: dict[int, tuple[int, int, int, int, bool]] = {}
+        self._step_counts: dict[int, tuple[int, int, int]] = {}  # _steps's, the same way
 
     def _frame(self, kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Any:
         return decode_packet(raw, kind == "oi", seq, rx_time_ns, self.battery_scale)
@@ -285,7 +296,9 @@ class StreamDecoder:
         an I/O shell may wait for that many in one read (a tty's VMIN): the rest of the next
         packet while locked (of its header, where a packet waits for its boundary), else 1.
         Waiting longer than that never loses a byte; it would only delay."""
-        if not self._locked or self._proving:
+        if not self._locked:
+            return max(1, min(PACKET_SIZE, self._hunt_at - self._base - len(self._buf)))
+        if self._proving:
             return 1
         q = self._last_start + PACKET_SIZE  # where the next packet starts
         end = q + (HEADER if self._pending is not None else PACKET_SIZE)
@@ -370,8 +383,14 @@ class StreamDecoder:
                     self._run_locked(events, rx_time_ns)
                 if self._locked:
                     return
-            elif not self._hunt(events):
+            elif self._hunt_waits() or not self._hunt(events):
                 return
+
+    def _hunt_waits(self) -> bool:
+        """The last hunt needed bytes that have not all come: hunting again now would redo
+        every check it made and end the same way. Without this, a stream whose rival phases
+        stay undecided was checked again, whole, for every byte that arrived."""
+        return not self._eof and self._base + len(self._buf) < self._hunt_at
 
     def end_of_stream(self) -> list[Event]:
         """The input has ended (end of a capture): decide everything still waiting on bytes
@@ -418,6 +437,8 @@ class StreamDecoder:
         self._base += len(self._buf)
         self._buf.clear()
         self._pos = self._acct = 0
+        self._hunt_at = 0
+        self._forget_runs()
         self._last_start = -1
         self._chunk_ends.clear()
 
@@ -581,6 +602,7 @@ class StreamDecoder:
 
     def _lose_lock(self, events: list, reason: str) -> None:
         self._locked = False
+        self._forget_runs()
         self._prev_team = self.team
         self.stats.resyncs += 1
         self.stats.candidates_rejected += 1
@@ -593,22 +615,24 @@ class StreamDecoder:
         """Look for a proven phase; returns True once locked, False when more bytes are
         needed."""
         buf = self._buf
+        self._watch = _NO_WATCH
         while True:
             p = buf.find(SYNC, self._pos)
             if p < 0:
                 self._pos = max(self._pos, len(buf) - 1)
+                self._hunt_at = 0  # the next byte may complete a marker
                 return False
             self._pos = p
             need = self._proof(p)
             if need is NEED_DATA:
-                return False
+                return self._wait_for_bytes()
             if not need:
                 self.stats.candidates_rejected += 1
                 self._pos = p + 1
                 continue
             best = self._resolve(p, need)
             if best is NEED_DATA:
-                return False
+                return self._wait_for_bytes()
             if best is _TIE:
                 if not self._undecided_reported:
                     self._undecided_reported = True
@@ -623,13 +647,20 @@ class StreamDecoder:
             if start != p:
                 proof = self._proof(start)
                 if proof is NEED_DATA:
-                    return False
+                    return self._wait_for_bytes()
                 if not proof:
                     self.stats.candidates_rejected += 1
                     self._pos = p + 1
                     continue
+            self._hunt_at = 0
             self._lock(start, count, events)
             return True
+
+    def _wait_for_bytes(self) -> bool:
+        """A hunt that ran out of bytes: note where the earliest of its checks can go on."""
+        watch = self._watch
+        self._hunt_at = 0 if watch is _NO_WATCH else self._base + watch
+        return False
 
     def _valid_run(self, p: int, limit: int, partial: bool = False) -> int | _NeedData:
         """How many consistent packets follow from ``p`` (up to ``limit``), or NEED_DATA when the
@@ -638,36 +669,61 @@ class StreamDecoder:
         buf = self._buf
         n = len(buf)
         src = self.source
-        team = -1
-        channel = -1
-        first_type = -1
-        for i in range(limit):
+        # A run checked before goes on from where it stopped: rival phases compared over many
+        # packets would otherwise be checked again from their start at every hunt.
+        runs = self._runs
+        at = self._base + p
+        known = runs.get(at)
+        if known is None:
+            start, team, channel, first_type = 0, -1, -1, -1
+        else:
+            start, team, channel, first_type, broke = known
+            if broke or start >= limit:
+                return min(start, limit)
+        if len(runs) >= MAX_RUNS_KNOWN:
+            self._forget_runs()
+        for i in range(start, limit):
             q = p + i * PACKET_SIZE
             if q + PACKET_SIZE > n:
                 # Reject early on what has arrived, so hunting through noise never stalls.
-                if q + 2 <= n and (buf[q] != 0xFF or buf[q + 1] != 0xFF):
+                if (q + 2 <= n and (buf[q] != 0xFF or buf[q + 1] != 0xFF)) or (
+                        q + CTRL_B_OFFSET < n and team >= 0 and (
+                        (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]) != team):
+                    runs[at] = (i, team, channel, first_type, True)
                     return i
-                if q + CTRL_B_OFFSET < n and team >= 0 and (
-                        (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]) != team:
-                    return i
+                runs[at] = (i, team, channel, first_type, False)
+                # The next byte count at which this run's answer can change.
+                more = (q + 2 if q + 2 > n else
+                        q + CTRL_B_OFFSET + 1 if team >= 0 and q + CTRL_B_OFFSET >= n else
+                        q + PACKET_SIZE)
+                if more < self._watch:
+                    self._watch = more
                 return i if partial or self._eof else NEED_DATA
-            if buf[q] != 0xFF or buf[q + 1] != 0xFF:
+            ok = buf[q] == 0xFF and buf[q + 1] == 0xFF
+            if ok:
+                t = (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]
+                c = buf[q + CTRL_C_OFFSET] & 0x3F
+                if team < 0:
+                    team, channel = t, c
+                elif t != team or c != channel:
+                    ok = False
+            if ok:
+                ft = frame_type(buf, q)
+                if src is SourceMode.RC and ft == TYPE_UNDEFINED:
+                    ok = False
+                elif src is SourceMode.OI:
+                    if first_type < 0:
+                        first_type = ft if self._oi_type < 0 else self._oi_type
+                    ok = ft == first_type
+            if not ok:
+                runs[at] = (i, team, channel, first_type, True)
                 return i
-            t = (buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | buf[q + CTRL_B_OFFSET]
-            c = buf[q + CTRL_C_OFFSET] & 0x3F
-            if team < 0:
-                team, channel = t, c
-            elif t != team or c != channel:
-                return i
-            ft = frame_type(buf, q)
-            if src is SourceMode.RC and ft == TYPE_UNDEFINED:
-                return i
-            if src is SourceMode.OI:
-                if first_type < 0:
-                    first_type = ft if self._oi_type < 0 else self._oi_type
-                if ft != first_type:
-                    return i
+        runs[at] = (limit, team, channel, first_type, False)
         return limit
+
+    def _forget_runs(self) -> None:
+        self._runs.clear()
+        self._step_counts.clear()
 
     def _team_at(self, q: int) -> int:
         return (self._buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | self._buf[q + CTRL_B_OFFSET]
@@ -676,15 +732,21 @@ class StreamDecoder:
         """Packet-number steps over ``count`` packets from ``p``: how many are exactly 1, and
         how many are 1 to ``MAX_PACKET_STEP``."""
         buf = self._buf
-        ones = small = 0
-        q = p + PACKET_NUMBER_OFFSET
-        for _ in range(count - 1):
+        # Counted on from where a count of the same run stopped, as in _valid_run.
+        at = self._base + p
+        done, ones, small = self._step_counts.get(at, (1, 0, 0))
+        if done > count:
+            done, ones, small = 1, 0, 0
+        q = p + PACKET_NUMBER_OFFSET + (done - 1) * PACKET_SIZE
+        for _ in range(count - done):
             step = (buf[q + PACKET_SIZE] - buf[q]) & 0xFF
             if step == 1:
                 ones += 1
             if 0 < step <= MAX_PACKET_STEP:
                 small += 1
             q += PACKET_SIZE
+        if count > 1:
+            self._step_counts[at] = (count, ones, small)
         return ones, small
 
     def _familiar(self, p: int) -> bool:
@@ -696,6 +758,8 @@ class StreamDecoder:
     def _proof(self, p: int) -> int | _NeedData:
         """The length of the chain that proves ``p`` (0: it does not), per the sync rule."""
         if p + HEADER > len(self._buf):
+            if p + HEADER < self._watch:
+                self._watch = p + HEADER
             return 0 if self._eof else NEED_DATA
         team = self._team_at(p)
         suspect = team == FF_TEAM and self._buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL
@@ -736,7 +800,9 @@ class StreamDecoder:
         end = p + LONG_PACKETS * PACKET_SIZE
         q = buf.find(SYNC, p + 1, end)
         while 0 <= q < end:
-            if q + HEADER <= len(buf) and self._familiar(q):
+            if q + HEADER > len(buf):
+                self._watch = min(self._watch, q + HEADER)
+            elif self._familiar(q):
                 count = self._valid_run(q, LOCK_PACKETS, partial=True)
                 if count == LOCK_PACKETS:
                     return True
@@ -762,6 +828,8 @@ class StreamDecoder:
         buf = self._buf
         cands = [p]
         end = p + RIVAL_WINDOW
+        if end + 1 > len(buf):  # a rival may yet start in the window: look again at each byte
+            self._watch = min(self._watch, len(buf) + 1)
         q = buf.find(SYNC, p + 1, end + 1)
         while 0 <= q < end:
             if (q - p) % PACKET_SIZE:  # not p's own next packet
@@ -822,6 +890,7 @@ class StreamDecoder:
         self.team = team
         self._channel = buf[start + CTRL_C_OFFSET] & 0x3F
         self.stats.locks += 1
+        self._forget_runs()
         self.phase_undecided = False
         self._undecided_reported = False
         events.append(SyncAcquired(team, count))
@@ -956,6 +1025,7 @@ class StreamDecoder:
         types = [frame_type(h[1]) for h in held]
         self.detected = source
         self._proving = False
+        self._forget_runs()
         if source is SourceMode.OI:
             self._oi_type = types[-1]
             self._prev_ft = types[-1]

@@ -7,6 +7,11 @@ each boundary confirmed (the command's default) and without; the old way, throug
 objects and ``json_line``, is printed beside them. Aim: 300,000 packets/s to JSON lines (an
 hour of telemetry is 144,000 packets).
 
+Then hunting: an idle OI whose rival phases stay undecided (the capture
+tests/captures/oi-idle-packet-number-constant-undecided.bin), fed in 2-byte reads (a USB adapter
+at 1 ms) and in whole packets, in microseconds a packet, beside a simulated stream that locks,
+fed the same way (the baseline). At 40 packets a second, 250 us a packet is 1% of a core.
+
     python bench/decode.py [--packets N] [--rounds N]
 """
 
@@ -16,6 +21,7 @@ import argparse
 import io
 import os
 import time
+from pathlib import Path
 
 from ifi_client.protocol import wire
 from ifi_client.protocol.messages import DEFAULT_BATTERY_SCALE, Frame, json_line
@@ -23,6 +29,8 @@ from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import StreamDecoder
 
 CHUNK = 4096  # what a busy serial read or a capture read hands over
+UNDECIDED = (Path(__file__).resolve().parent.parent / "tests" / "captures"
+             / "oi-idle-packet-number-constant-undecided.bin")
 
 
 def baseline(data: bytes) -> int:
@@ -76,6 +84,18 @@ def best_rate(fn, data: bytes, rounds: int) -> float:
     return best
 
 
+def us_per_packet(data: bytes, read: int, rounds: int) -> float:
+    """Best of ``rounds``: microseconds a packet to feed ``data`` in reads of ``read`` bytes."""
+    best = float("inf")
+    for _ in range(rounds):
+        d = StreamDecoder()
+        t = time.perf_counter()
+        for i in range(0, len(data), read):
+            d.receive_data(data[i:i + read], i)
+        best = min(best, time.perf_counter() - t)
+    return best / (len(data) / 26) * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=50_000)
@@ -94,6 +114,13 @@ def main() -> None:
         for name, rate in rows:
             print(f"{source}: -> {name:40s} {rate:10,.0f} pkt/s  ratio {rate / base:.4f} of "
                   f"baseline")
+    undecided = UNDECIDED.read_bytes()
+    locking = Simulator(source="oi").stream(len(undecided) // 26)
+    for read in (2, 26):
+        u = us_per_packet(undecided, read, args.rounds)
+        b = us_per_packet(locking, read, args.rounds)
+        print(f"hunting, {read:2d}-byte reads: undecided rival phases {u:7.1f} us/packet, a "
+              f"stream that locks {b:5.1f} us/packet, ratio {u / b:.1f}x")
 
 
 if __name__ == "__main__":

@@ -294,8 +294,10 @@ class StreamDecoder:
     def bytes_wanted(self) -> int:
         """How many more bytes must arrive before ``receive_data`` can return anything new, so
         an I/O shell may wait for that many in one read (a tty's VMIN): the rest of the next
-        packet while locked (of its header, where a packet waits for its boundary), else 1.
-        Waiting longer than that never loses a byte; it would only delay."""
+        packet while locked (of its header, where a packet waits for its boundary); while
+        hunting, the bytes up to where the last hunt's checks ran out (at most a packet); 1
+        while the layout is still being proven. Waiting longer than that never loses a byte;
+        it would only delay."""
         if not self._locked:
             return max(1, min(PACKET_SIZE, self._hunt_at - self._base - len(self._buf)))
         if self._proving:

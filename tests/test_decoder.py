@@ -676,3 +676,31 @@ def test_a_hunt_asks_for_the_bytes_it_waits_for() -> None:
     assert d.phase_undecided
     assert max(wanted) <= 26
     assert sum(w > 1 for w in wanted) > len(data) // 4
+
+
+def test_remembered_runs_and_steps_are_what_checking_afresh_gives() -> None:
+    """The runs and packet-number steps a hunt remembers (and carries a packet on, as tied
+    phases move) against the same checks made from scratch, on packets whose numbers step by
+    one, by small steps, randomly or not at all, with noise between runs of them."""
+    rng = random.Random(11)
+    for trial in range(150):
+        sim = Simulator(source=rng.choice(["rc", "oi"]), seed=trial)
+        buf = bytearray()
+        for i in range(rng.randint(4, 30)):
+            packet = bytearray(sim.packet(i))
+            packet[13] = rng.choice([i, 2 * i, 7, rng.randrange(256)]) & 0xFF
+            buf += packet
+            if rng.random() < 0.1:
+                buf += bytes(rng.randrange(256) for _ in range(rng.randint(1, 30)))
+        source = rng.choice(["auto", "rc", "oi"])
+        remembering, afresh = StreamDecoder(source=source), _HuntsEveryRead(source=source)
+        remembering._buf, afresh._buf = bytearray(buf), bytearray(buf)
+        starts = [i for i in range(len(buf) - 1) if buf[i] == buf[i + 1] == 0xFF]
+        for _ in range(40):
+            p = rng.choice(starts)
+            while p + 26 <= len(buf) and rng.random() < 0.8:  # a phase walked a packet on
+                limit = rng.randint(1, 40)
+                assert remembering._valid_run(p, limit) == afresh._valid_run(p, limit)
+                count = min(rng.randint(1, 40), (len(buf) - p - 14) // 26 + 1)
+                assert remembering._steps(p, count) == afresh._steps(p, count), (trial, p)
+                p += 26

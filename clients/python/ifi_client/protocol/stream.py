@@ -677,6 +677,14 @@ class StreamDecoder:
         at = self._base + p
         known = runs.get(at)
         if known is None:
+            # The same phase a packet earlier (tied phases move on a packet at a time): past
+            # its first packet, that run is this one's, judged by the same team and type.
+            known = runs.get(at - PACKET_SIZE)
+            if known is not None and known[0] >= 2:
+                known = (known[0] - 1, *known[1:])
+            else:
+                known = None
+        if known is None:
             start, team, channel, first_type = 0, -1, -1, -1
         else:
             start, team, channel, first_type, broke = known
@@ -736,8 +744,20 @@ class StreamDecoder:
         buf = self._buf
         # Counted on from where a count of the same run stopped, as in _valid_run.
         at = self._base + p
-        done, ones, small = self._step_counts.get(at, (1, 0, 0))
-        if done > count:
+        counted = self._step_counts
+        known = counted.get(at)
+        if known is None:
+            known = (1, 0, 0)
+            before = counted.get(at - PACKET_SIZE)
+            if before is not None and before[0] >= 2 and p >= PACKET_SIZE:
+                # A packet earlier, as in _valid_run: its count less its first step.
+                step = (buf[p + PACKET_NUMBER_OFFSET]
+                        - buf[p - PACKET_SIZE + PACKET_NUMBER_OFFSET]) & 0xFF
+                known = (before[0] - 1, before[1] - (step == 1),
+                         before[2] - (0 < step <= MAX_PACKET_STEP))
+        done, ones, small = known
+        keep = done <= count  # a shorter count is made afresh and leaves the longer one
+        if not keep:
             done, ones, small = 1, 0, 0
         q = p + PACKET_NUMBER_OFFSET + (done - 1) * PACKET_SIZE
         for _ in range(count - done):
@@ -747,8 +767,8 @@ class StreamDecoder:
             if 0 < step <= MAX_PACKET_STEP:
                 small += 1
             q += PACKET_SIZE
-        if count > 1:
-            self._step_counts[at] = (count, ones, small)
+        if keep and count > 1:
+            counted[at] = (count, ones, small)
         return ones, small
 
     def _familiar(self, p: int) -> bool:

@@ -1,13 +1,29 @@
 //! Throughput of the Rust side: msgpack -> typed message, and raw packet -> typed frame,
 //! in messages a second, each with its ratio to a baseline in the same run (copying the same
-//! bytes into a new Vec, the least a decoder does).
+//! bytes into a new Vec, the least a decoder does). Then hunting: the idle-OI capture whose
+//! rival phases stay undecided, fed in 2-byte reads, in microseconds a packet beside the
+//! simulated-style stream above (which locks) fed the same way.
 //!
 //!     cargo run --release --example bench [-- N]
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use ifi_client::{decode_packet, DecodeOptions, Frame, Source};
+use ifi_client::{decode_packet, DecodeOptions, Frame, Mode, Source, StreamDecoder};
+
+/// Best of 5: microseconds a packet to feed `data` to a fresh decoder in reads of `read`.
+fn us_per_packet(data: &[u8], read: usize) -> f64 {
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let mut d = StreamDecoder::new(Mode::Auto);
+        let t = Instant::now();
+        for (i, chunk) in data.chunks(read).enumerate() {
+            black_box(d.receive_data(chunk, i as u64));
+        }
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    best / (data.len() / 26) as f64 * 1e6
+}
 
 fn packets(n: usize) -> Vec<Vec<u8>> {
     // A deterministic mix of the three RC frames, varied data bytes.
@@ -88,5 +104,22 @@ fn main() -> std::process::ExitCode {
     println!("{n} messages per round, best of 5");
     println!("raw -> frame    : {dec_raw:12.0} msg/s  ratio {:.3} of copying the 26 bytes ({copy_raw:.0}/s)", dec_raw / copy_raw);
     println!("msgpack -> typed: {dec_mp:12.0} msg/s  ratio {:.3} of copying the payload ({copy_mp:.0}/s)", dec_mp / copy_mp);
+    let capture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/captures/oi-idle-packet-number-constant-undecided.bin"
+    );
+    match std::fs::read(capture) {
+        Ok(undecided) => {
+            let locking: Vec<u8> = raws
+                .iter()
+                .take(undecided.len() / 26)
+                .flatten()
+                .copied()
+                .collect();
+            let (u, l) = (us_per_packet(&undecided, 2), us_per_packet(&locking, 2));
+            println!("hunting, 2-byte reads: undecided rival phases {u:.1} us/packet, a stream that locks {l:.2} us/packet, ratio {:.1}x", u / l);
+        }
+        Err(e) => eprintln!("bench: {capture}: {e}; hunting not measured"),
+    }
     std::process::ExitCode::SUCCESS
 }

@@ -11,6 +11,8 @@ use crate::decode::{
     PACKET_NUMBER_OFFSET, PACKET_SIZE,
 };
 use crate::messages::{Frame, FrameKind, DEFAULT_BATTERY_SCALE};
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
 
 const LOCK_PACKETS: usize = 3;
 const RESOLVE_PACKETS: usize = 8;
@@ -26,6 +28,13 @@ const FF_TEAM: u16 = 0xFFF;
 const FF_CHANNEL: u8 = 0x3F;
 const TYPE_UNDEFINED: u8 = 0b10;
 const P: usize = PACKET_SIZE;
+/// No check of the hunt ran out of bytes.
+const NO_WATCH: usize = usize::MAX;
+/// Runs remembered while hunting; noise makes one per marker it holds.
+const MAX_RUNS_KNOWN: usize = 512;
+
+/// A run checked while hunting: packets checked, team, channel, first frame type, broken.
+type Run = (usize, Option<u16>, u8, Option<u8>, bool);
 
 /// The stream mode: fixed, or detected from the frame-type bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -152,6 +161,18 @@ pub struct StreamDecoder {
     tied: usize,
     tied_cands: Vec<usize>,
     eof: bool,
+    /// The stream offset the buffer must reach before a hunt can decide anything the last one
+    /// did not (where its checks ran out of bytes); 0: hunt on any byte.
+    hunt_at: u64,
+    /// During a hunt, the earliest index where a check ran out of bytes.
+    watch: Cell<usize>,
+    /// Runs and packet-number steps checked while hunting, by stream offset; forgotten at
+    /// every lock and layout decision, which change the rules a run is checked by.
+    runs: RefCell<HashMap<u64, Run>>,
+    step_counts: RefCell<HashMap<u64, (usize, usize, usize)>>,
+    /// Tests: hunt on every read and check every run from its start, as before.
+    #[cfg(test)]
+    afresh: bool,
 }
 
 fn find_sync(buf: &[u8], from: usize, to: usize) -> Option<usize> {
@@ -210,6 +231,12 @@ impl StreamDecoder {
             tied: 0,
             tied_cands: Vec::new(),
             eof: false,
+            hunt_at: 0,
+            watch: Cell::new(NO_WATCH),
+            runs: RefCell::default(),
+            step_counts: RefCell::default(),
+            #[cfg(test)]
+            afresh: false,
         }
     }
 
@@ -321,6 +348,40 @@ impl StreamDecoder {
         self.acct = 0;
         self.last_start = -1;
         self.chunk_ends.clear();
+        self.hunt_at = 0;
+        self.forget_runs();
+    }
+
+    fn forget_runs(&self) {
+        self.runs.borrow_mut().clear();
+        self.step_counts.borrow_mut().clear();
+    }
+
+    /// The last hunt needed bytes that have not all come: hunting again now would redo
+    /// every check it made and end the same way.
+    fn hunt_waits(&self) -> bool {
+        #[cfg(test)]
+        if self.afresh {
+            return false;
+        }
+        !self.eof && self.base + (self.buf.len() as u64) < self.hunt_at
+    }
+
+    /// A hunt that ran out of bytes: note where the earliest of its checks can go on.
+    fn wait_for_bytes(&mut self) -> bool {
+        let watch = self.watch.get();
+        self.hunt_at = if watch == NO_WATCH {
+            0
+        } else {
+            self.base + watch as u64
+        };
+        false
+    }
+
+    fn note_wait(&self, at: usize) {
+        if at < self.watch.get() {
+            self.watch.set(at);
+        }
     }
 
     fn process(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
@@ -334,7 +395,7 @@ impl StreamDecoder {
                 if self.locked {
                     return;
                 }
-            } else if !self.hunt(events) {
+            } else if self.hunt_waits() || !self.hunt(events) {
                 return;
             }
         }
@@ -444,6 +505,7 @@ impl StreamDecoder {
 
     fn lose_lock(&mut self, events: &mut Vec<Event>, reason: &'static str) {
         self.locked = false;
+        self.forget_runs();
         self.prev_team = self.team;
         self.stats.resyncs += 1;
         self.stats.candidates_rejected += 1;
@@ -457,14 +519,16 @@ impl StreamDecoder {
     }
 
     fn hunt(&mut self, events: &mut Vec<Event>) -> bool {
+        self.watch.set(NO_WATCH);
         loop {
             let Some(p) = find_sync(&self.buf, self.pos, self.buf.len()) else {
                 self.pos = self.pos.max(self.buf.len().saturating_sub(1));
+                self.hunt_at = 0; // the next byte may complete a marker
                 return false;
             };
             self.pos = p;
             let need = match self.proof(p) {
-                None => return false,
+                None => return self.wait_for_bytes(),
                 Some(0) => {
                     self.reject(p);
                     continue;
@@ -472,7 +536,7 @@ impl StreamDecoder {
                 Some(c) => c,
             };
             let (start, count) = match self.resolve(p, need) {
-                Resolved::Need => return false,
+                Resolved::Need => return self.wait_for_bytes(),
                 Resolved::Tie => {
                     if !self.undecided_reported {
                         self.undecided_reported = true;
@@ -491,7 +555,7 @@ impl StreamDecoder {
             };
             if start != p {
                 match self.proof(start) {
-                    None => return false,
+                    None => return self.wait_for_bytes(),
                     Some(0) => {
                         self.reject(p);
                         continue;
@@ -499,6 +563,7 @@ impl StreamDecoder {
                     Some(_) => {}
                 }
             }
+            self.hunt_at = 0;
             self.lock(start, count, events);
             return true;
         }
@@ -509,53 +574,109 @@ impl StreamDecoder {
     fn valid_run(&self, p: usize, limit: usize, partial: bool) -> Option<usize> {
         let b = &self.buf;
         let n = b.len();
-        let mut team: Option<u16> = None;
-        let mut channel = 0u8;
-        let mut first_type: Option<u8> = None;
-        for i in 0..limit {
+        // A run checked before goes on from where it stopped; the same phase a packet earlier
+        // (tied phases move on a packet at a time) is, past its first packet, this run.
+        let at = self.base + p as u64;
+        #[cfg(test)]
+        if self.afresh {
+            self.forget_runs();
+        }
+        let mut runs = self.runs.borrow_mut();
+        let known = runs.get(&at).copied().or_else(|| {
+            let before = runs.get(&at.wrapping_sub(P as u64))?;
+            (before.0 >= 2).then(|| (before.0 - 1, before.1, before.2, before.3, before.4))
+        });
+        let (start, mut team, mut channel, mut first_type) = match known {
+            Some((done, _, _, _, broke)) if broke || done >= limit => {
+                return Some(done.min(limit));
+            }
+            Some((done, t, c, f, _)) => (done, t, c, f),
+            None => (0, None, 0u8, None),
+        };
+        if runs.len() >= MAX_RUNS_KNOWN {
+            runs.clear();
+            self.step_counts.borrow_mut().clear();
+        }
+        for i in start..limit {
             let q = p + i * P;
             if q + P > n {
-                if q + 2 <= n && (b[q] != 0xFF || b[q + 1] != 0xFF) {
+                if (q + 2 <= n && (b[q] != 0xFF || b[q + 1] != 0xFF))
+                    || (q + CTRL_B_OFFSET < n && team.is_some_and(|t| team_at(b, q) != t))
+                {
+                    runs.insert(at, (i, team, channel, first_type, true));
                     return Some(i);
                 }
-                if q + CTRL_B_OFFSET < n && team.is_some_and(|t| team_at(b, q) != t) {
-                    return Some(i);
-                }
+                runs.insert(at, (i, team, channel, first_type, false));
+                // The next byte count at which this run's answer can change.
+                self.note_wait(if q + 2 > n {
+                    q + 2
+                } else if team.is_some() && q + CTRL_B_OFFSET >= n {
+                    q + CTRL_B_OFFSET + 1
+                } else {
+                    q + P
+                });
                 return if partial || self.eof { Some(i) } else { None };
             }
-            if b[q] != 0xFF || b[q + 1] != 0xFF {
-                return Some(i);
-            }
-            let t = team_at(b, q);
-            let c = b[q + CTRL_C_OFFSET] & 0x3F;
-            match team {
-                None => {
-                    team = Some(t);
-                    channel = c;
+            let mut ok = b[q] == 0xFF && b[q + 1] == 0xFF;
+            if ok {
+                let t = team_at(b, q);
+                let c = b[q + CTRL_C_OFFSET] & 0x3F;
+                match team {
+                    None => {
+                        team = Some(t);
+                        channel = c;
+                    }
+                    Some(t0) if t != t0 || c != channel => ok = false,
+                    _ => {}
                 }
-                Some(t0) if t != t0 || c != channel => return Some(i),
-                _ => {}
             }
-            let ft = type_bits(b, q);
-            if self.mode == Mode::Rc && ft == TYPE_UNDEFINED {
-                return Some(i);
-            }
-            if self.mode == Mode::Oi {
-                let want = *first_type.get_or_insert(self.oi_type.unwrap_or(ft));
-                if ft != want {
-                    return Some(i);
+            if ok {
+                let ft = type_bits(b, q);
+                if self.mode == Mode::Rc && ft == TYPE_UNDEFINED {
+                    ok = false;
                 }
+                if self.mode == Mode::Oi {
+                    ok = ft == *first_type.get_or_insert(self.oi_type.unwrap_or(ft));
+                }
+            }
+            if !ok {
+                runs.insert(at, (i, team, channel, first_type, true));
+                return Some(i);
             }
         }
+        runs.insert(at, (limit, team, channel, first_type, false));
         Some(limit)
     }
 
     /// Packet-number steps over `count` packets: exactly 1, and 1 to MAX_PACKET_STEP.
     fn steps(&self, p: usize, count: usize) -> (usize, usize) {
         let b = &self.buf;
-        let mut ones = 0;
-        let mut small = 0;
-        for i in 1..count {
+        let at = self.base + p as u64;
+        #[cfg(test)]
+        if self.afresh {
+            self.forget_runs();
+        }
+        let mut counted = self.step_counts.borrow_mut();
+        let known = counted.get(&at).copied().or_else(|| {
+            let before = counted.get(&at.wrapping_sub(P as u64))?;
+            (before.0 >= 2 && p >= P).then(|| {
+                // A packet earlier, as in valid_run: its count less its first step.
+                let step =
+                    b[p + PACKET_NUMBER_OFFSET].wrapping_sub(b[p - P + PACKET_NUMBER_OFFSET]);
+                (
+                    before.0 - 1,
+                    before.1 - usize::from(step == 1),
+                    before.2 - usize::from((1..=MAX_PACKET_STEP).contains(&step)),
+                )
+            })
+        });
+        // A shorter count is made afresh and leaves the longer one.
+        let (done, mut ones, mut small, keep) = match known {
+            Some((done, ones, small)) if done <= count => (done, ones, small, true),
+            Some(_) => (1, 0, 0, false),
+            None => (1, 0, 0, true),
+        };
+        for i in done.max(1)..count {
             let q = p + i * P + PACKET_NUMBER_OFFSET;
             let step = b[q].wrapping_sub(b[q - P]);
             if step == 1 {
@@ -564,6 +685,9 @@ impl StreamDecoder {
             if (1..=MAX_PACKET_STEP).contains(&step) {
                 small += 1;
             }
+        }
+        if keep && count > 1 {
+            counted.insert(at, (count, ones, small));
         }
         (ones, small)
     }
@@ -579,6 +703,7 @@ impl StreamDecoder {
     /// The chain that proves `p` (Some(0): it does not; None: need more bytes).
     fn proof(&self, p: usize) -> Option<usize> {
         if p + HEADER > self.buf.len() {
+            self.note_wait(p + HEADER);
             return if self.eof { Some(0) } else { None };
         }
         let team = team_at(&self.buf, p);
@@ -623,8 +748,9 @@ impl StreamDecoder {
         let end = p + LONG_PACKETS * P;
         let mut q = find_sync(&self.buf, p + 1, end);
         while let Some(r) = q {
-            if r + HEADER <= self.buf.len()
-                && self.familiar(r)
+            if r + HEADER > self.buf.len() {
+                self.note_wait(r + HEADER);
+            } else if self.familiar(r)
                 && self.valid_run(r, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
             {
                 return true;
@@ -658,6 +784,10 @@ impl StreamDecoder {
     /// `p` is proven; pick between it and any rival phase within two packets.
     fn resolve(&mut self, p: usize, need: usize) -> Resolved {
         let end = p + RIVAL_WINDOW;
+        if end + 1 > self.buf.len() {
+            // A rival may yet start in the window: look again at each byte.
+            self.note_wait(self.buf.len() + 1);
+        }
         let mut cands = vec![p];
         let mut q = find_sync(&self.buf, p + 1, end + 1);
         while let Some(r) = q.filter(|r| *r < end) {
@@ -743,6 +873,7 @@ impl StreamDecoder {
         self.team = Some(team);
         self.channel = self.buf[start + CTRL_C_OFFSET] & 0x3F;
         self.stats.locks += 1;
+        self.forget_runs();
         self.phase_undecided = false;
         self.undecided_reported = false;
         events.push(Event::SyncAcquired {
@@ -927,6 +1058,7 @@ impl StreamDecoder {
     }
 
     fn decide(&mut self, source: Source, events: &mut Vec<Event>) {
+        self.forget_runs();
         let old = self.detected;
         let held = std::mem::take(&mut self.held);
         let types: Vec<u8> = held.iter().map(|h| type_bits(&h.1, 0)).collect();
@@ -1015,4 +1147,114 @@ impl StreamDecoder {
 /// `frame_type` for one packet, re-exported for tools that sort raw packets.
 pub fn packet_kind(raw: &[u8]) -> Option<FrameKind> {
     frame_type(raw)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(d: &StreamDecoder) -> impl PartialEq + std::fmt::Debug {
+        (
+            d.buf.clone(),
+            (d.base, d.pos, d.acct, d.last_start, d.locked, d.next_seq),
+            (d.detected, d.team, d.phase_undecided, d.stats.clone()),
+        )
+    }
+
+    /// Every capture in reads of 1 to 30 bytes: the same events after every read, and the
+    /// same state, as a decoder that hunts on every read and checks every run afresh.
+    #[test]
+    fn a_hunt_that_waits_for_bytes_decides_what_hunting_every_read_decides() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/captures");
+        let mut captures: Vec<_> = std::fs::read_dir(&dir)
+            .expect("tests/captures")
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "bin"))
+            .collect();
+        captures.sort();
+        assert!(captures.len() > 10);
+        let mut seed = 12345u64;
+        for path in &captures {
+            let data = std::fs::read(path).expect("a capture");
+            for mode in [Mode::Auto, Mode::Rc, Mode::Oi] {
+                let mut waits = StreamDecoder::new(mode);
+                let mut every = StreamDecoder::new(mode);
+                every.afresh = true;
+                let mut i = 0;
+                while i < data.len() {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let n = 1 + (seed >> 33) as usize % 30;
+                    let chunk = &data[i..(i + n).min(data.len())];
+                    let t = i as u64;
+                    assert_eq!(
+                        waits.receive_data(chunk, t),
+                        every.receive_data(chunk, t),
+                        "{path:?} {mode:?} at {i}"
+                    );
+                    assert_eq!(state(&waits), state(&every), "{path:?} {mode:?} at {i}");
+                    i += n;
+                }
+                assert_eq!(waits.end_of_stream(), every.end_of_stream());
+            }
+        }
+    }
+
+    /// Remembered runs and steps (carried a packet on, as tied phases move) against the same
+    /// checks made from scratch, on packets whose numbers step by one, by two, randomly or
+    /// not at all, with noise between runs of them.
+    #[test]
+    fn remembered_runs_and_steps_are_what_checking_afresh_gives() {
+        let mut seed = 99u64;
+        let mut next = move |m: usize| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as usize % m
+        };
+        for _ in 0..150 {
+            let mut buf = Vec::new();
+            let style = next(4);
+            for i in 0..4 + next(27) {
+                let mut packet: Vec<u8> = (0..P).map(|_| next(256) as u8).collect();
+                packet[0] = 0xFF;
+                packet[1] = 0xFF;
+                packet[CTRL_A_OFFSET] = 0x04;
+                packet[CTRL_B_OFFSET] = 0xD2;
+                packet[PACKET_NUMBER_OFFSET] = match style {
+                    0 => i as u8,
+                    1 => (2 * i) as u8,
+                    2 => 7,
+                    _ => next(256) as u8,
+                };
+                buf.extend_from_slice(&packet);
+                if next(10) == 0 {
+                    buf.extend((0..1 + next(30)).map(|_| next(256) as u8));
+                }
+            }
+            let mode = [Mode::Auto, Mode::Rc, Mode::Oi][next(3)];
+            let mut remembering = StreamDecoder::new(mode);
+            let mut afresh = StreamDecoder::new(mode);
+            afresh.afresh = true;
+            remembering.buf = buf.clone();
+            afresh.buf = buf.clone();
+            let starts: Vec<usize> = (0..buf.len() - 1)
+                .filter(|&i| buf[i] == 0xFF && buf[i + 1] == 0xFF)
+                .collect();
+            for _ in 0..40 {
+                let mut p = starts[next(starts.len())];
+                while p + P <= buf.len() && next(5) != 0 {
+                    let limit = 1 + next(40);
+                    assert_eq!(
+                        remembering.valid_run(p, limit, false),
+                        afresh.valid_run(p, limit, false)
+                    );
+                    let count = (1 + next(40)).min((buf.len() - p - 14) / P + 1);
+                    assert_eq!(remembering.steps(p, count), afresh.steps(p, count));
+                    p += P;
+                }
+            }
+        }
+    }
 }

@@ -6,6 +6,7 @@
 use indexmap::IndexMap;
 use serde::{Deserialize, Serialize};
 
+use crate::decode::PACKET_SIZE;
 use crate::Error;
 
 /// The msgpack encoding string every ifi-gateway sample carries.
@@ -372,6 +373,17 @@ impl Frame {
 
     /// Decode a frame of any kind from msgpack, checking the `frame` field.
     pub fn from_msgpack(payload: &[u8]) -> Result<Frame, Error> {
+        // The gateway's own encoding names its kind in its first bytes.
+        for kind in [
+            FrameKind::Oi,
+            FrameKind::Legacy,
+            FrameKind::Extended,
+            FrameKind::Status,
+        ] {
+            if payload.starts_with(fast_prefix(kind)) {
+                return Frame::from_msgpack_as(payload, kind);
+            }
+        }
         #[derive(Deserialize)]
         struct Head {
             frame: String,
@@ -386,6 +398,14 @@ impl Frame {
     /// Decode a frame that must be of `kind`, and that must be exactly what a gateway would
     /// have sent (see [`Frame::check_raw`]).
     pub fn from_msgpack_as(payload: &[u8], kind: FrameKind) -> Result<Frame, Error> {
+        match as_the_gateway_sent_it(payload, kind) {
+            Some(frame) => Ok(frame),
+            None => Self::from_msgpack_checked(payload, kind),
+        }
+    }
+
+    /// The field-by-field path of [`Frame::from_msgpack_as`], which names what is wrong.
+    fn from_msgpack_checked(payload: &[u8], kind: FrameKind) -> Result<Frame, Error> {
         if payload.len() > MAX_FRAME_PAYLOAD {
             return Err(Error::TooLarge {
                 what: kind.as_str(),
@@ -497,7 +517,7 @@ impl Frame {
             if f.moding_c != f.ctrl_c >> 6 {
                 return Err(bad("moding_c", f.moding_c.to_string()));
             }
-            if f.raw.len() != crate::decode::PACKET_SIZE {
+            if f.raw.len() != PACKET_SIZE {
                 return Err(bad("raw", format!("{} bytes", f.raw.len())));
             }
         });
@@ -529,6 +549,102 @@ impl Frame {
     pub fn to_json(&self) -> serde_json::Value {
         for_each_frame!(self, f => json_with_hex_raw(f))
     }
+}
+
+/// The fast check of a frame: read its `seq`, receive time and `raw` from where the canonical
+/// encoding puts them, decode that packet and encode it again, and compare byte for byte. A
+/// payload the gateway sent passes without being deserialized field by field; anything else,
+/// valid or not, returns None and goes the long way. Status frames are encoded at IFI's
+/// battery scale, so a gateway run with another scale is checked the long way.
+fn as_the_gateway_sent_it(payload: &[u8], kind: FrameKind) -> Option<Frame> {
+    let rest = payload.strip_prefix(fast_prefix(kind))?;
+    let (seq, rest) = read_uint(rest)?;
+    let (rx_time_ns, _) = read_uint(rest.strip_prefix(b"\xaarx_time_ns")?)?;
+    let n = payload.len();
+    const RAW_TAIL: &[u8] = b"\xa3raw\xc4\x1a"; // the key, then bin8 of 26 bytes
+    if n < PACKET_SIZE + RAW_TAIL.len()
+        || &payload[n - PACKET_SIZE - RAW_TAIL.len()..n - PACKET_SIZE] != RAW_TAIL
+    {
+        return None;
+    }
+    let source = if kind == FrameKind::Oi {
+        crate::decode::Source::Oi
+    } else {
+        crate::decode::Source::Rc
+    };
+    let opts = crate::decode::DecodeOptions {
+        seq,
+        rx_time_ns,
+        battery_scale: DEFAULT_BATTERY_SCALE,
+    };
+    let frame = crate::decode::decode_packet(&payload[n - PACKET_SIZE..], source, opts).ok()?;
+    (frame.kind() == kind && frame.to_msgpack() == payload).then_some(frame)
+}
+
+/// What every frame of `kind` starts with, up to its `seq`: the map header, the kind, the
+/// `seq` key; taken from the encoding of a frame of that kind.
+fn fast_prefix(kind: FrameKind) -> &'static [u8] {
+    static PREFIXES: std::sync::OnceLock<Vec<Vec<u8>>> = std::sync::OnceLock::new();
+    let prefixes = PREFIXES.get_or_init(|| {
+        [
+            FrameKind::Oi,
+            FrameKind::Legacy,
+            FrameKind::Extended,
+            FrameKind::Status,
+        ]
+        .iter()
+        .map(|&k| {
+            let mut raw = [0u8; PACKET_SIZE];
+            raw[0] = 0xFF;
+            raw[1] = 0xFF;
+            // The type bits: extended and status set CTRL_A bit 4, status CTRL_C bit 7.
+            if matches!(k, FrameKind::Extended | FrameKind::Status) {
+                raw[crate::decode::CTRL_A_OFFSET] |= 0x10;
+            }
+            if k == FrameKind::Status {
+                raw[crate::decode::CTRL_C_OFFSET] |= 0x80;
+            }
+            let source = if k == FrameKind::Oi {
+                crate::decode::Source::Oi
+            } else {
+                crate::decode::Source::Rc
+            };
+            let sample = crate::decode::decode_packet(&raw, source, Default::default())
+                .map(|f| f.to_msgpack())
+                .unwrap_or_default();
+            let end = sample
+                .windows(4)
+                .position(|w| w == b"\xa3seq")
+                .map_or(0, |i| i + 4);
+            sample[..end].to_vec()
+        })
+        .collect()
+    });
+    let i = match kind {
+        FrameKind::Oi => 0,
+        FrameKind::Legacy => 1,
+        FrameKind::Extended => 2,
+        FrameKind::Status => 3,
+    };
+    // An empty prefix (no sample could be made) would accept anything: refuse instead.
+    Some(prefixes[i].as_slice())
+        .filter(|p| !p.is_empty())
+        .unwrap_or(b"\xff")
+}
+
+/// A msgpack unsigned integer at the start of `bytes`: (value, what follows).
+fn read_uint(bytes: &[u8]) -> Option<(u64, &[u8])> {
+    let (&first, rest) = bytes.split_first()?;
+    let width = match first {
+        0x00..=0x7f => return Some((u64::from(first), rest)),
+        0xcc => 1,
+        0xcd => 2,
+        0xce => 4,
+        0xcf => 8,
+        _ => return None,
+    };
+    let (value, rest) = (rest.get(..width)?, &rest[width..]);
+    Some((value.iter().fold(0u64, |v, b| v << 8 | u64::from(*b)), rest))
 }
 
 /// The volts-per-count a status frame's gateway used, recovered from the frame: both
@@ -870,4 +986,67 @@ pub fn message_from_json(value: &serde_json::Value, kind: Kind) -> Result<Messag
         Kind::Raw => Message::Raw(serde_json::from_value(v).map_err(err)?),
         Kind::Health => Message::Health(Box::new(serde_json::from_value(v).map_err(err)?)),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decode::{decode_packet, DecodeOptions, Source};
+
+    /// Frames of every kind from random packets, and every one of them with a byte changed:
+    /// the fast check accepts exactly the gateway's encoding and returns what the long way
+    /// returns; anything it refuses is left to the long way.
+    #[test]
+    fn the_fast_check_agrees_with_the_long_way() {
+        let mut seed = 7u64;
+        let mut next = move |m: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % m
+        };
+        let mut fast = 0;
+        for i in 0..3000 {
+            let mut raw: Vec<u8> = (0..PACKET_SIZE).map(|_| next(256) as u8).collect();
+            raw[0] = 0xFF;
+            raw[1] = 0xFF;
+            let source = if i % 4 == 0 { Source::Oi } else { Source::Rc };
+            let opts = DecodeOptions {
+                seq: [0, 1, 200, 70_000, 1 << 40][i % 5],
+                rx_time_ns: next(1 << 62),
+                ..Default::default()
+            };
+            let Ok(frame) = decode_packet(&raw, source, opts) else {
+                continue;
+            };
+            let kind = frame.kind();
+            let payload = frame.to_msgpack();
+            assert_eq!(
+                as_the_gateway_sent_it(&payload, kind).as_ref(),
+                Some(&frame)
+            );
+            assert_eq!(
+                Frame::from_msgpack_checked(&payload, kind).as_ref(),
+                Ok(&frame)
+            );
+            fast += 1;
+            let mut changed = payload.clone();
+            let at = next(changed.len() as u64) as usize;
+            changed[at] ^= 1 << next(8);
+            if let Some(f) = as_the_gateway_sent_it(&changed, kind) {
+                assert_eq!(Frame::from_msgpack_checked(&changed, kind), Ok(f));
+            }
+            for other in [
+                FrameKind::Oi,
+                FrameKind::Legacy,
+                FrameKind::Extended,
+                FrameKind::Status,
+            ] {
+                if other != kind {
+                    assert!(as_the_gateway_sent_it(&payload, other).is_none());
+                }
+            }
+        }
+        assert!(fast > 2000);
+    }
 }

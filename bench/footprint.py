@@ -24,6 +24,9 @@ With ``--trickle``, each packet is written two bytes a millisecond, as a USB ada
 latency timer at 1 ms hands a 19200-baud packet over (thirteen reads a packet), where the
 default writes each packet whole as a pty passes it on.
 
+With ``--compiled`` the gateway is also run with ``--engine compiled`` (its compiled engine,
+``ifi-gateway-live``, a child process whose CPU is counted with the gateway's).
+
     python bench/footprint.py [--packets N] [--runs N] [--trickle] [--compiled]
 """
 
@@ -106,9 +109,17 @@ def free_port() -> int:
 
 
 def threads(pid: int) -> tuple[float, int]:
-    """(seconds on CPU, voluntary context switches) summed over the process's threads."""
+    """(seconds on CPU, voluntary context switches) summed over the process's threads and
+    its children's (the compiled engine runs as the gateway's child)."""
     cpu, wakes = 0, 0
     for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            children = Path(f"/proc/{pid}/task/{tid}/children").read_text().split()
+        except OSError:
+            children = []
+        for child in children:
+            c, w = threads(int(child))
+            cpu, wakes = cpu + c * 1e9, wakes + w
         try:
             cpu += int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
             status = Path(f"/proc/{pid}/task/{tid}/status").read_text()
@@ -152,10 +163,11 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool,
     tty.setraw(slave)
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    if kind == "gateway":
+    if kind in ("gateway", "engine"):
+        engine = ["--engine", "compiled"] if kind == "engine" else []
         proc = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
                                  os.ttyname(slave), "--listen", ep, "--no-multicast", "--name",
-                                 "bench", "--log-level", "warning"], env=ENV)
+                                 "bench", "--log-level", "warning", *engine], env=ENV)
     elif kind == "compiled":
         proc = subprocess.Popen([str(COMPILED), os.ttyname(slave), ep], stdout=subprocess.PIPE,
                                 text=True)
@@ -211,6 +223,11 @@ def build_compiled() -> None:
                        cwd=ROOT / "clients/rust", check=True)
     except (OSError, subprocess.CalledProcessError) as e:
         raise SystemExit(f"--compiled: cannot build the compiled loop: {e}") from None
+    try:
+        subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "ifi-gateway-live"],
+                       cwd=ROOT / "clients/rust", check=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"--compiled: cannot build ifi-gateway-live: {e}") from None
 
 
 def spread(values: list[float]) -> str:
@@ -230,6 +247,7 @@ def main() -> None:
     if args.compiled:
         build_compiled()
     compiled: list[dict[str, float]] = []
+    engine: list[dict[str, float]] = []
     gw: list[dict[str, float]] = []
     bare: list[dict[str, float]] = []
     bare2: list[dict[str, float]] = []
@@ -239,6 +257,7 @@ def main() -> None:
         bare2.append(run_one("bare2", args.packets, args.rate, False, args.trickle))
         if args.compiled:
             compiled.append(run_one("compiled", args.packets, args.rate, False, args.trickle))
+            engine.append(run_one("engine", args.packets, args.rate, True, args.trickle))
     session = subprocess.Popen([sys.executable, "-c", BARE_SESSION], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=ENV)
     wait_line(session, "up", "the bare session")
@@ -271,6 +290,15 @@ def main() -> None:
               f"{spread(col(compiled, 'wakes_per_packet'))}")
         print(f"ratio compiled loop/bare loop putting twice: "
               f"{spread([c['pct'] / b['pct'] for c, b in zip(compiled, bare2)])}")
+        print(f"gateway --engine compiled (both processes): CPU % of a core "
+              f"{spread(col(engine, 'pct'))}   wake-ups/packet "
+              f"{spread(col(engine, 'wakes_per_packet'))}   samples delivered/packet "
+              f"{spread(col(engine, 'samples_per_packet'))}")
+        print(f"ratio gateway --engine compiled/bare loop putting twice: "
+              f"{spread([e['pct'] / b['pct'] for e, b in zip(engine, bare2)])}")
+        print(f"gateway --engine compiled idle: CPU % of a core "
+              f"{spread(col(engine, 'idle_pct'))}   wake-ups/s "
+              f"{spread(col(engine, 'idle_wakes_s'))}")
     ratios = [g["pct"] / b["pct"] for g, b in zip(gw, bare)]
     print(f"ratio gateway/bare loop: {spread(ratios)}")
     ratios2 = [g["pct"] / b["pct"] for g, b in zip(gw, bare2)]

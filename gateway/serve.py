@@ -20,6 +20,7 @@ import time
 from typing import Any, NamedTuple
 
 from gateway import __version__
+from gateway.live import Engine, EngineError, find_engine
 from gateway.publisher import Publisher, PublisherError
 from gateway.sources import (
     ReplaySource,
@@ -28,6 +29,7 @@ from gateway.sources import (
     Source,
     SourceError,
     SourceState,
+    _is_url,
     default_name,
 )
 from ifi_client.client.session import (
@@ -136,6 +138,10 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--confirm", action="store_true",
                    help="publish a packet only once the next one's marker confirms its boundary "
                         "(drops packets that lost a byte; adds one packet gap of latency)")
+    p.add_argument("--engine", choices=("python", "compiled"), default="python",
+                   help="compiled: read, decode and publish in the compiled ifi-gateway-live "
+                        "(--serial devices on Linux and macOS; build it with cargo in "
+                        "clients/rust)")
     add_session_arguments(p)
 
 
@@ -365,10 +371,69 @@ def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
     return SerialSource(args.serial, args.baud, stop)
 
 
+def _check_compiled(args: argparse.Namespace) -> str:
+    """The engine binary, or UsageError for a source or platform it cannot serve."""
+    if not args.serial or _is_url(args.serial):
+        raise UsageError("--engine compiled reads a serial device: give --serial a device "
+                         "path (the simulator, replays and URLs run on --engine python)")
+    if os.name != "posix":
+        raise UsageError("--engine compiled runs on Linux and macOS only")
+    try:
+        return find_engine()
+    except EngineError as e:
+        raise UsageError(str(e)) from None
+
+
+def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
+                    team_map: TeamMap | None, name: str, stop: threading.Event) -> int:
+    """serve, with the compiled engine reading, decoding and publishing (gateway/live.py)."""
+    assert isinstance(source, SerialSource)
+    engine = Engine(args.engine_binary, options, source, args.prefix, name, args.source,
+                    args.confirm, args.battery_scale, stop)
+    recorder = None
+    if args.record:
+        try:
+            recorder = RecordingWriter(args.record, int(args.record_max_mb * 2**20), name)
+        except OSError as e:
+            source.close()
+            raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+        log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
+    gw = Gateway(source, engine.decoder, engine, recorder, stop)  # type: ignore[arg-type]
+    gw.team_map = team_map
+    engine.gateway = gw
+    source.want(1)  # the engine's reads block until a byte is in (pyserial left VMIN 0)
+    try:
+        engine.start()
+    except EngineError as e:
+        engine.close()
+        source.close()
+        raise UsageError(str(e)) from None
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode, compiled "
+             "engine)", name, source.name, args.prefix, options.effective_mode)
+    health = threading.Thread(target=gw.run_health, name="health", daemon=True)
+    health.start()
+    while not stop.wait(5.0):
+        pass
+    health.join(timeout=1.5)
+    engine.close()
+    gw.close_recording()
+    source.close()
+    log.info("stopped")
+    return 0
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="ifi-gateway: %(message)s")
     stop = threading.Event()
+    if args.engine == "compiled":
+        args.engine_binary = _check_compiled(args)
     try:
         options = options_from_args(args, timestamping=True)
         options.to_config()  # a broken config is a start-up error, before anything opens
@@ -377,6 +442,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except (SessionConfigError, SourceError, MapError) as e:
         raise UsageError(str(e)) from None
     name = args.name or default_name(source)
+    if args.engine == "compiled":
+        return _serve_compiled(args, source, options, team_map, name, stop)
     publisher = Publisher(options, args.prefix, name, stop)
     try:
         publisher.open()

@@ -64,9 +64,17 @@ def gateway_alive(c, name: str = "test-gw") -> bool:
     return name in c.gateways(timeout=0.5)
 
 
-def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, procs) -> None:
+# The tests of the live path run on both engines: the Python reader and the compiled
+# ifi-gateway-live (built by `cargo test`, which scripts/dev test runs first).
+ENGINES = pytest.mark.parametrize("engine", [[], ["--engine", "compiled"]],
+                                  ids=["python", "compiled"])
+
+
+@ENGINES
+def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, procs,
+                                                          engine) -> None:
     pty = Pty(tmp_path / "ttyIFI")
-    gw = start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    gw = start(procs, tmp_path, serve_args("--serial", pty.device, *engine, connect=router))
     with client(router) as c:
         frames, raws = Collector(), Collector()
         c.subscribe("*", callback=frames, history=False)
@@ -94,10 +102,11 @@ def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, proc
 LATE_JOINER_BOUND_S = 2.0
 
 
-def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs) -> None:
+@ENGINES
+def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs, engine) -> None:
     port = free_port()
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, port=port))  # peer, listening
+    start(procs, tmp_path, serve_args("--serial", pty.device, *engine, port=port))  # peer
     with client(port) as c:
         wait_for(lambda: gateway_alive(c), what="gateway")
         pty.write_paced([SIM.packet(i) for i in range(60)], rate_hz=400)
@@ -213,10 +222,11 @@ def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None
         stuck.wait(timeout=10)
 
 
-def test_unplug_and_replug_resumes(tmp_path, router, procs) -> None:
+@ENGINES
+def test_unplug_and_replug_resumes(tmp_path, router, procs, engine) -> None:
     link = tmp_path / "ttyUSB-IFI"
     pty = Pty(link)
-    gw = start(procs, tmp_path, serve_args("--serial", str(link), connect=router))
+    gw = start(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
     with client(router) as c:
         got = Collector()
         c.subscribe("*", team=1234, callback=got, history=False)
@@ -306,11 +316,12 @@ def test_router_restart_in_client_mode(tmp_path, procs) -> None:
     assert gw.proc.poll() is None
 
 
-def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs) -> None:
+@ENGINES
+def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs, engine) -> None:
     rec = tmp_path / "rec"
     pty = Pty()
     live = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
-                                             connect=router))
+                                             *engine, connect=router))
     inj = FaultInjector(Faults(noise=0.05, drop=0.02), seed=4)
     stream = b"".join(inj.apply(SIM.packet(i)) for i in range(200))
     with client(router) as c:
@@ -343,13 +354,15 @@ def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs) -> 
             without_time(r.to_dict()) for r in a_raw.items]
 
 
+@ENGINES
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, sig) -> None:
+def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, sig,
+                                                              engine) -> None:
     rec = tmp_path / "rec"
     pty = Pty()
     port = free_port()
     gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
-                                           port=port))
+                                           *engine, port=port))
     wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
     data = SIM.stream(100)
     pty.write(data)

@@ -362,6 +362,9 @@ impl Frame {
     pub fn raw(&self) -> &[u8] {
         for_each_frame!(self, f => &f.raw)
     }
+    pub fn rx_time_ns(&self) -> u64 {
+        for_each_frame!(self, f => f.rx_time_ns)
+    }
     pub fn set_stamp(&mut self, seq: u64, rx_time_ns: u64) {
         for_each_frame!(self, f => { f.seq = seq; f.rx_time_ns = rx_time_ns; })
     }

@@ -1,0 +1,461 @@
+//! The gateway's compiled live path, run by `ifi-gateway serve --engine compiled`: it reads
+//! the serial device, decodes with the crate's `StreamDecoder` and owns the gateway's only
+//! Zenoh session (frames, raw packets, health, map, the liveliness token and the queryable),
+//! so clients pinning the gateway see one session. The Python gateway opens and configures
+//! the port, composes health and writes recordings; the two speak in lines:
+//!
+//! - stdin: the Zenoh config as one line of JSON, then commands: `put <key> <hex>` (publish
+//!   and keep for queries: health, map), `open` (open the device again after a reconnect).
+//! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`, `{"lost":
+//!   reason}` when a read fails, and twice a second a batch of the reads (for recording), the
+//!   decoder's events (for the log) and its counters (for health).
+//!
+//! ```text
+//! ifi-gateway-live --device PATH --prefix P --name N [--source auto|rc|oi] [--confirm]
+//!     [--battery-scale VOLTS] [--first-seq N]
+//! ```
+
+use std::collections::HashMap;
+use std::io::{BufRead, Read, Write};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use ifi_client::decode::bytes_to_hex;
+use ifi_client::messages::RawPacket;
+use ifi_client::{keys, Event, Message, Mode, StreamDecoder};
+use serde_json::{json, Value};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
+
+const USAGE: &str = "usage: ifi-gateway-live --device PATH --prefix P --name N \
+[--source auto|rc|oi] [--confirm] [--battery-scale VOLTS] [--first-seq N] < CONFIG-AND-COMMANDS";
+const BATCH_EVERY: Duration = Duration::from_millis(500);
+/// Keys a gateway publishes: 5 a team, health, map; bounded by the 4096 teams.
+const MAX_KEYS: usize = 4096 * 6 + 8;
+
+struct Options {
+    device: String,
+    prefix: String,
+    name: String,
+    mode: Mode,
+    confirm: bool,
+    battery_scale: f64,
+    first_seq: u64,
+}
+
+fn parse_args() -> Result<Options, String> {
+    let mut args = std::env::args().skip(1);
+    let (mut device, mut prefix, mut name) = (None, None, None);
+    let (mut mode, mut confirm, mut battery_scale) = (Mode::Auto, false, None);
+    let mut first_seq = 0;
+    while let Some(a) = args.next() {
+        let mut value = || args.next().ok_or(format!("{a} needs a value"));
+        match a.as_str() {
+            "--device" => device = Some(value()?),
+            "--prefix" => prefix = Some(value()?),
+            "--name" => name = Some(value()?),
+            "--source" => {
+                mode = match value()?.as_str() {
+                    "auto" => Mode::Auto,
+                    "rc" => Mode::Rc,
+                    "oi" => Mode::Oi,
+                    other => return Err(format!("--source must be auto, rc or oi, not {other}")),
+                }
+            }
+            "--confirm" => confirm = true,
+            "--first-seq" => {
+                let v = value()?;
+                first_seq = v.parse().map_err(|_| format!("bad --first-seq {v}"))?;
+            }
+            "--battery-scale" => {
+                let v = value()?;
+                battery_scale = Some(v.parse::<f64>().map_err(|_| format!("bad volts {v}"))?);
+            }
+            other => return Err(format!("unrecognized argument {other}")),
+        }
+    }
+    Ok(Options {
+        device: device.ok_or("--device is required")?,
+        prefix: prefix.ok_or("--prefix is required")?,
+        name: name.ok_or("--name is required")?,
+        mode,
+        confirm,
+        battery_scale: battery_scale.unwrap_or(ifi_client::messages::DEFAULT_BATTERY_SCALE),
+        first_seq,
+    })
+}
+
+/// One line of JSON to the gateway; a closed stdout means the gateway is gone.
+fn say(out: &Mutex<std::io::Stdout>, value: &Value) {
+    let mut out = out.lock().unwrap_or_else(|e| e.into_inner());
+    if writeln!(out, "{value}").and_then(|_| out.flush()).is_err() {
+        std::process::exit(0);
+    }
+}
+
+/// The last line: said and exited holding stdout, so no other line is cut short.
+fn say_and_exit(out: &Mutex<std::io::Stdout>, value: &Value, code: i32) -> ! {
+    let mut out = out.lock().unwrap_or_else(|e| e.into_inner());
+    let _ = writeln!(out, "{value}").and_then(|_| out.flush());
+    std::process::exit(code);
+}
+
+/// The session's side: publishers per key, the latest payload of each key for queries.
+struct Zenoh {
+    session: Mutex<Option<zenoh::Session>>,
+    pubs: Mutex<HashMap<String, AdvancedPublisher<'static>>>,
+    latest: Arc<Mutex<HashMap<String, Vec<u8>>>>,
+    published: AtomicU64,
+}
+
+impl Zenoh {
+    fn put(&self, key: &str, payload: Vec<u8>, live: bool) {
+        let mut latest = self.latest.lock().unwrap_or_else(|e| e.into_inner());
+        if latest.len() >= MAX_KEYS && !latest.contains_key(key) {
+            return; // more keys than a gateway has: refuse rather than grow
+        }
+        latest.insert(key.to_string(), payload.clone());
+        drop(latest);
+        let session = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(session) = session.as_ref() else {
+            return; // published when the session opens
+        };
+        let mut pubs = self.pubs.lock().unwrap_or_else(|e| e.into_inner());
+        if !pubs.contains_key(key) {
+            let declared = session
+                .declare_publisher(key.to_string())
+                .encoding("application/msgpack")
+                .congestion_control(CongestionControl::Drop)
+                .priority(if live {
+                    Priority::InteractiveHigh
+                } else {
+                    Priority::Data
+                })
+                .cache(CacheConfig::default().max_samples(1))
+                .publisher_detection()
+                .wait();
+            match declared {
+                Ok(p) => {
+                    pubs.insert(key.to_string(), p);
+                }
+                Err(_) => return,
+            }
+        }
+        if pubs[key].put(payload).wait().is_ok() {
+            self.published.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Open until it works (a client whose router is down retries), then declare the token
+    /// and the queryable and publish what was decoded meanwhile.
+    fn open(&self, config: zenoh::Config, opts: &Options, out: &Mutex<std::io::Stdout>) {
+        let mut delay = Duration::from_millis(100);
+        let mut said = String::new();
+        // Only a client retries: a peer or router retries its connects itself, so its open
+        // fails only for a listener it cannot bind, which no retry mends.
+        let client = config.get_json("mode").is_ok_and(|m| m.contains("client"));
+        let session = loop {
+            match zenoh::open(config.clone()).wait() {
+                Ok(s) => break s,
+                Err(e) if !client => say_and_exit(out, &json!({"fatal": e.to_string()}), 1),
+                Err(e) => {
+                    let text = e.to_string();
+                    if text != said {
+                        say(out, &json!({"zenoh": "connecting", "error": text}));
+                        said = text;
+                    }
+                    std::thread::sleep(delay);
+                    delay = (delay * 2).min(Duration::from_secs(1));
+                }
+            }
+        };
+        let token = session
+            .liveliness()
+            .declare_token(keys::token_key(&opts.prefix, &opts.name))
+            .wait();
+        let latest = self.latest.clone();
+        let queryable = session
+            .declare_queryable(format!("{}/**", opts.prefix))
+            .callback(move |query| {
+                let latest = latest.lock().unwrap_or_else(|e| e.into_inner()).clone();
+                for (key, payload) in latest {
+                    let Ok(k) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
+                        continue;
+                    };
+                    if query.key_expr().intersects(&k) {
+                        let _ = query
+                            .reply(k, payload)
+                            .encoding("application/msgpack")
+                            .wait();
+                    }
+                }
+            })
+            .wait();
+        if let (Ok(token), Ok(queryable)) = (token, queryable) {
+            // Both live as long as the session: the process's lifetime.
+            std::mem::forget(token);
+            std::mem::forget(queryable);
+        }
+        *self.session.lock().unwrap_or_else(|e| e.into_inner()) = Some(session);
+        say(out, &json!({"zenoh": "open"}));
+        let waiting = self
+            .latest
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        for (key, payload) in waiting {
+            let live = !key.ends_with("/health") && !key.ends_with("/map");
+            self.put(&key, payload, live);
+        }
+    }
+}
+
+/// What the reader collects between batches.
+#[derive(Default)]
+struct Batch {
+    reads: Vec<Value>,
+    events: Vec<Value>,
+}
+
+fn event_json(event: &Event) -> Option<Value> {
+    Some(match event {
+        Event::SyncAcquired { team, packets } => {
+            json!({"event": "SyncAcquired", "team": team, "packets": packets})
+        }
+        Event::TeamChanged { old, new } => json!({"event": "TeamChanged", "old": old, "new": new}),
+        Event::SourceDetected(s) => json!({"event": "SourceDetected", "source": source_name(*s)}),
+        Event::SourceChanged { old, new, offset } => json!({"event": "SourceChanged",
+            "old": source_name(*old), "new": source_name(*new), "offset": offset}),
+        Event::PhaseUndecided { offset, rivals } => json!({"event": "PhaseUndecided",
+            "offset": offset, "rivals": rivals}),
+        _ => return None,
+    })
+}
+
+fn source_name(s: ifi_client::Source) -> &'static str {
+    match s {
+        ifi_client::Source::Rc => "rc",
+        ifi_client::Source::Oi => "oi",
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn main() -> ExitCode {
+    let opts = match parse_args() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("ifi-gateway-live: error: {e}\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut stdin = std::io::stdin().lock();
+    let mut line = String::new();
+    if stdin.read_line(&mut line).is_err() {
+        return ExitCode::from(2);
+    }
+    let config = match zenoh::Config::from_json5(line.trim()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("ifi-gateway-live: error: the Zenoh config: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let opts = Arc::new(opts);
+    let out = Arc::new(Mutex::new(std::io::stdout()));
+    let zenoh = Arc::new(Zenoh {
+        session: Mutex::new(None),
+        pubs: Mutex::new(HashMap::new()),
+        latest: Arc::default(),
+        published: AtomicU64::new(0),
+    });
+    {
+        let (zenoh, opts, out) = (zenoh.clone(), opts.clone(), out.clone());
+        std::thread::spawn(move || zenoh.open(config, &opts, &out));
+    }
+    let batch = Arc::new(Mutex::new(Batch::default()));
+    let mut decoder = StreamDecoder::new(opts.mode)
+        .with_battery_scale(opts.battery_scale)
+        .with_confirm(opts.confirm);
+    decoder.next_seq = opts.first_seq; // an engine started again goes on counting
+    let decoder = Arc::new(Mutex::new(decoder));
+    let (open_tx, open_rx) = std::sync::mpsc::channel::<()>();
+    {
+        let (zenoh, opts, out, batch, decoder) = (
+            zenoh.clone(),
+            opts.clone(),
+            out.clone(),
+            batch.clone(),
+            decoder.clone(),
+        );
+        std::thread::spawn(move || loop {
+            read_device(&opts, &zenoh, &decoder, &batch, &out);
+            if open_rx.recv().is_err() {
+                return; // the gateway has gone
+            }
+            decoder.lock().unwrap_or_else(|e| e.into_inner()).reset();
+        });
+    }
+    {
+        let (zenoh, out, batch, decoder) =
+            (zenoh.clone(), out.clone(), batch.clone(), decoder.clone());
+        std::thread::spawn(move || loop {
+            std::thread::sleep(BATCH_EVERY);
+            // Nothing read, nothing to say: an idle line costs the gateway no wake-ups.
+            if !batch
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .reads
+                .is_empty()
+            {
+                send_batch(&zenoh, &batch, &decoder, &out);
+            }
+        });
+    }
+    // Commands from the gateway until it closes stdin.
+    for line in stdin.lines() {
+        let Ok(line) = line else { break };
+        let mut parts = line.splitn(3, ' ');
+        match (parts.next(), parts.next(), parts.next()) {
+            (Some("put"), Some(key), Some(hex)) => {
+                if let Some(payload) = ifi_client::decode::hex_to_bytes(hex) {
+                    zenoh.put(key, payload, false);
+                }
+            }
+            (Some("open"), None, None) => {
+                let _ = open_tx.send(());
+            }
+            _ => eprintln!("ifi-gateway-live: ignored command {:.40}", line),
+        }
+    }
+    // The gateway is stopping: what was read since the last batch goes to its recording.
+    if !batch
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .reads
+        .is_empty()
+    {
+        send_batch(&zenoh, &batch, &decoder, &out);
+    }
+    ExitCode::SUCCESS
+}
+
+/// The reads and events since the last batch, and the decoder's counters.
+fn send_batch(
+    zenoh: &Zenoh,
+    batch: &Mutex<Batch>,
+    decoder: &Mutex<StreamDecoder>,
+    out: &Mutex<std::io::Stdout>,
+) {
+    let taken = std::mem::take(&mut *batch.lock().unwrap_or_else(|e| e.into_inner()));
+    let d = decoder.lock().unwrap_or_else(|e| e.into_inner());
+    let s = &d.stats;
+    let stats = json!({
+        "bytes_in": s.bytes_in, "bytes_discarded": s.bytes_discarded,
+        "bytes_shared": s.bytes_shared,
+        "packets": {"oi": s.oi, "legacy": s.legacy, "extended": s.extended,
+                    "status": s.status, "undefined": s.undefined},
+        "locks": s.locks, "resyncs": s.resyncs,
+        "candidates_rejected": s.candidates_rejected, "team_changes": s.team_changes,
+        "mode_changes": s.mode_changes, "phases_undecided": s.phases_undecided,
+        "locked": d.locked(), "team": d.team(),
+        "detected": d.detected().map(source_name),
+        "phase_undecided": d.phase_undecided(),
+        "next_seq": d.next_seq,
+        "published": zenoh.published.load(Ordering::Relaxed),
+    });
+    drop(d);
+    say(
+        out,
+        &json!({"reads": taken.reads, "events": taken.events, "stats": stats}),
+    );
+}
+
+/// Read, decode and publish until a read fails; every read goes to the batch for recording.
+fn read_device(
+    opts: &Options,
+    zenoh: &Zenoh,
+    decoder: &Mutex<StreamDecoder>,
+    batch: &Mutex<Batch>,
+    out: &Mutex<std::io::Stdout>,
+) {
+    let mut port = match std::fs::File::open(&opts.device) {
+        Ok(f) => f,
+        Err(e) => {
+            say(out, &json!({"lost": e.to_string()}));
+            return;
+        }
+    };
+    let mut buf = [0u8; 4096];
+    loop {
+        let n = match port.read(&mut buf) {
+            Ok(0) => {
+                say(
+                    out,
+                    &json!({"lost": "device returned no data (disconnected?)"}),
+                );
+                return;
+            }
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                say(out, &json!({"lost": e.to_string()}));
+                return;
+            }
+        };
+        let t = now_ns();
+        let events = decoder
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .receive_data(&buf[..n], t);
+        let mut noted = Vec::new();
+        for event in &events {
+            match event {
+                Event::Frame(frame) => {
+                    let team = frame.team();
+                    let base = format!("{}/{team}/", opts.prefix);
+                    zenoh.put(
+                        &(base.clone() + frame.kind().as_str()),
+                        frame.to_msgpack(),
+                        true,
+                    );
+                    let raw = RawPacket {
+                        seq: frame.seq(),
+                        rx_time_ns: frame.rx_time_ns(),
+                        frame: frame.kind().as_str().to_string(),
+                        team,
+                        raw: frame.raw().to_vec(),
+                    };
+                    zenoh.put(&(base + "raw"), Message::Raw(raw).to_msgpack(), true);
+                }
+                Event::UndefinedFrame {
+                    seq,
+                    team,
+                    raw,
+                    rx_time_ns,
+                } => {
+                    let raw = RawPacket {
+                        seq: *seq,
+                        rx_time_ns: *rx_time_ns,
+                        frame: "undefined".into(),
+                        team: *team,
+                        raw: raw.clone(),
+                    };
+                    let key = format!("{}/{team}/raw", opts.prefix);
+                    zenoh.put(&key, Message::Raw(raw).to_msgpack(), true);
+                }
+                other => noted.extend(event_json(other)),
+            }
+        }
+        let mut b = batch.lock().unwrap_or_else(|e| e.into_inner());
+        b.reads.push(json!([t, bytes_to_hex(&buf[..n])]));
+        b.events.extend(noted);
+    }
+}

@@ -1,0 +1,217 @@
+"""``serve --engine compiled``: what the compiled engine adds to the gateway's own tests
+(tests/test_gateway.py runs its live-path tests on both engines). The engine is the
+``ifi-gateway-live`` that ``cargo test`` builds (scripts/dev test runs it first)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from gwutil import (
+    ENV,
+    Collector,
+    GatewayProc,
+    Pty,
+    client,
+    ep,
+    reached_gateway,
+    serve_args,
+    wait_for,
+)
+
+from gateway.live import Engine, EngineDecoder, _event
+from ifi_client.client.session import SessionOptions
+from ifi_client.protocol.layout import SourceMode
+from ifi_client.protocol.messages import MSGPACK_ENCODING, StatusFrame
+from ifi_client.protocol.simulator import Simulator
+from ifi_client.protocol.stream import SyncAcquired
+
+SIM = Simulator(source="rc", team=1234)
+COMPILED = ["--engine", "compiled"]
+
+
+@pytest.fixture
+def procs() -> Iterator[list[GatewayProc]]:
+    started: list[GatewayProc] = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def start(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayProc:
+    g = GatewayProc(args, tmp_path / f"gateway{len(procs)}.log")
+    procs.append(g)
+    return g
+
+
+def engine_pid(gw: GatewayProc) -> int:
+    """The gateway's child: its engine."""
+    pid = gw.proc.pid
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        children = Path(f"/proc/{pid}/task/{tid}/children").read_text().split()
+        if children:
+            return int(children[0])
+    raise AssertionError("the gateway has no engine process")
+
+
+@pytest.mark.e2e
+def test_a_pinned_client_takes_everything_from_the_engines_one_session(tmp_path, router,
+                                                                       procs) -> None:
+    """Frames, raw packets, health and query answers all come from the engine's session, so
+    a client pinned to the gateway accepts them, and refuses another session's."""
+    import zenoh
+
+    pty = Pty()
+    start(procs, tmp_path, serve_args("--serial", pty.device, *COMPILED, connect=router))
+    evil_config = zenoh.Config()
+    evil_config.insert_json5("mode", '"client"')
+    evil_config.insert_json5("connect/endpoints", f'["{ep(router)}"]')
+    evil_config.insert_json5("scouting/multicast/enabled", "false")
+    with client(router) as c, zenoh.open(evil_config) as evil:
+        assert c.pin_gateway("test-gw", timeout=10)  # health, from the engine's session
+        got, raws = Collector(), Collector()
+        c.subscribe("*", callback=got, history=False)
+        c.subscribe("raw", callback=raws, history=False)
+        reached_gateway(c)
+        pty.write_paced([SIM.packet(i) for i in range(60)], rate_hz=200)
+        wait_for(lambda: len(got) >= 60 and len(raws) >= 60, what="60 frames and raw packets")
+        frames = got.frames()
+        assert [f.seq for f in frames] == list(range(60))
+        assert [r.seq for r in raws.raws()] == list(range(60))
+        status = next(f for f in reversed(frames) if isinstance(f, StatusFrame))
+        answer = c.latest("status", 1234)
+        assert isinstance(answer, StatusFrame) and answer.seq == status.seq
+        # A copy that passes every check, from another session: the pin refuses it.
+        lie = dataclasses.replace(status, seq=10_000)
+        evil.put("ifi/1234/status", lie.to_msgpack(), encoding=MSGPACK_ENCODING)
+        wait_for(lambda: c.sources.rejected >= 1, what="the other session refused")
+        assert all(f.seq < 60 for f in got.frames())
+
+
+@pytest.mark.e2e
+def test_an_engine_that_dies_is_started_again_and_goes_on_counting(tmp_path, router,
+                                                                   procs) -> None:
+    pty = Pty()
+    gw = start(procs, tmp_path, serve_args("--serial", pty.device, *COMPILED, connect=router))
+    with client(router) as c:
+        got = Collector()
+        c.subscribe("*", callback=got, history=False)
+        reached_gateway(c)
+        pty.write_paced([SIM.packet(i) for i in range(30)], rate_hz=200)
+        wait_for(lambda: len(got) >= 30, what="30 frames")
+        # Its last batch (twice a second) has the sequence number to go on from.
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and sum(h.packets.values()) == 30, what="health counting 30 packets")
+        os.kill(engine_pid(gw), signal.SIGKILL)
+        wait_for(lambda: gw.text().count("zenoh: session open") >= 2, timeout=15,
+                 what="the engine started again")
+        reached_gateway(c)
+        pty.write_paced([SIM.packet(i) for i in range(30, 60)], rate_hz=200)
+        wait_for(lambda: len(got) >= 60, what="30 frames from the new engine")
+        seqs = [f.seq for f in got.frames()]
+        assert seqs == list(range(60))
+        assert "exited" in gw.text() and gw.proc.poll() is None
+
+
+def run_serve(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gateway", "serve", *args],
+                          capture_output=True, timeout=30, env=env or ENV, text=True)
+
+
+def assert_one_line(p: subprocess.CompletedProcess, *words: str) -> None:
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.mark.e2e
+def test_what_the_engine_cannot_serve_is_a_one_line_error(tmp_path) -> None:
+    pty = Pty()
+    assert_one_line(run_serve("--simulate", *COMPILED, "--no-multicast"), "device path")
+    assert_one_line(run_serve("--serial", "socket://127.0.0.1:9", *COMPILED, "--no-multicast"),
+                    "device path")
+    missing = {**ENV, "IFI_GATEWAY_LIVE": str(tmp_path / "no-such-engine")}
+    assert_one_line(run_serve("--serial", pty.device, *COMPILED, "--no-multicast", env=missing),
+                    "not an executable")
+    with socket.socket() as s:  # a listener the engine cannot bind
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        # (--log-level warning: the port's "open" line comes first, as on the Python engine)
+        assert_one_line(run_serve("--serial", pty.device, *COMPILED, "--no-multicast",
+                                  "--log-level", "warning", "--listen", ep(port)),
+                        "Zenoh session")
+
+
+# -- what the engine says, checked as input (no processes) ------------------------------------
+
+def _stats(**changes: object) -> dict[str, object]:
+    s: dict[str, object] = {
+        "bytes_in": 260, "bytes_discarded": 0, "bytes_shared": 0,
+        "packets": {"oi": 0, "legacy": 4, "extended": 3, "status": 3, "undefined": 0},
+        "locks": 1, "resyncs": 0, "candidates_rejected": 0, "team_changes": 0,
+        "mode_changes": 0, "phases_undecided": 0, "locked": True, "team": 1234,
+        "detected": "rc", "phase_undecided": False, "next_seq": 10, "published": 20}
+    s.update(changes)
+    return s
+
+
+def test_engine_counters_become_the_decoders_that_health_reads() -> None:
+    d = EngineDecoder()
+    d.update(_stats())
+    assert d.stats.packets == {"oi": 0, "legacy": 4, "extended": 3, "status": 3,
+                               "undefined": 0}
+    assert (d.locked, d.team, d.detected, d.next_seq) == (True, 1234, SourceMode.RC, 10)
+    d.update(_stats(team=None, detected=None, locked=False))
+    assert (d.locked, d.team, d.detected) == (False, None, None)
+
+
+@pytest.mark.parametrize("bad", [
+    {"bytes_in": -1}, {"resyncs": "many"}, {"locks": True}, {"team": 4096}, {"team": "1234"},
+    {"detected": "bridge"}, {"packets": [1, 2]}, {"packets": {"oi": None}},
+    {"next_seq": 1.5}])
+def test_engine_counters_that_are_not_counts_are_refused_whole(bad: dict[str, object]) -> None:
+    d = EngineDecoder()
+    d.update(_stats())
+    with pytest.raises(ValueError):
+        d.update(_stats(**bad))
+    assert d.team == 1234 and d.stats.packets["legacy"] == 4  # the last good report stands
+
+
+def test_engine_events_become_the_decoders_events() -> None:
+    assert _event({"event": "SyncAcquired", "team": 1234, "packets": 3}) == SyncAcquired(1234, 3)
+    assert _event({"event": "SomethingElse"}) is None
+    with pytest.raises((KeyError, ValueError)):
+        _event({"event": "SourceDetected", "source": "bridge"})
+
+
+def test_a_line_the_engine_should_not_say_is_logged_and_skipped(caplog) -> None:
+    """Lines of the engine's output, read as the gateway reads them: the good ones count,
+    the others are skipped with one log line each, and reading goes on."""
+    import io
+
+    from gateway.sources import SerialSource
+
+    source = SerialSource.__new__(SerialSource)  # only its url is read here
+    source.url = "/dev/ttyIFI"
+    engine = Engine("ifi-gateway-live", SessionOptions(mode="peer", multicast=False), source,
+                    "ifi", "gw", "auto", False, 0.06109375, threading.Event())
+    lines = ['{"zenoh": "open"}', "not json", '{"stats": {"bytes_in": -5}}', "[1, 2]",
+             '{"reads": [[1, "zz"]], "events": [], "stats": {}}',
+             json.dumps({"reads": [], "events": [], "stats": _stats()})]
+    engine._read(io.StringIO("\n".join(lines) + "\n"))
+    assert str(engine.state) == "open"
+    assert engine.decoder.team == 1234 and engine.published == 20
+    skipped = [r for r in caplog.records if "skipped a line" in r.getMessage()]
+    assert len(skipped) == 4

@@ -10,9 +10,9 @@ hop and a publisher woken from idle are what it adds to raw Zenoh. Aim: gateway 
 1.3x of raw Zenoh, p99 under 3 ms.
 
 ``--rust`` also times the path to the Rust client's typed callback (examples/latency_sub.rs);
-``--compiled`` replaces the gateway by the compiled read-decode-put loop
-(examples/live_floor.rs: the Rust crate's decoder and the gateway's publisher settings, nothing
-else), to show what a compiled live path would give each client.
+``--compiled`` also runs the gateway with ``--engine compiled``, and the compiled
+read-decode-put loop (examples/live_floor.rs: the Rust crate's decoder and the gateway's
+publisher settings, nothing else) in its place, to each client.
 
     python bench/latency.py [--packets N] [--rate HZ] [--rust] [--compiled]
 """
@@ -186,9 +186,9 @@ def build_examples(flag: str, *names: str) -> None:
 
 
 @contextlib.contextmanager
-def gateway_on_pty(compiled: bool = False) -> Iterator[tuple[int, int]]:
-    """A gateway subprocess (or, ``compiled``, the compiled loop) reading a fresh pty: yields
-    (the pty's writing end, its port)."""
+def gateway_on_pty(compiled: bool = False, engine: bool = False) -> Iterator[tuple[int, int]]:
+    """A gateway subprocess (``engine``: with --engine compiled; ``compiled``: the compiled
+    loop instead) reading a fresh pty: yields (the pty's writing end, its port)."""
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
@@ -199,8 +199,8 @@ def gateway_on_pty(compiled: bool = False) -> Iterator[tuple[int, int]]:
     else:
         gw = subprocess.Popen([sys.executable, "-m", "gateway", "serve", "--serial",
                                os.ttyname(slave), "--listen", endpoint, "--no-multicast",
-                               "--name", "bench", "--source", "rc", "--log-level", "warning"],
-                              env=ENV)
+                               "--name", "bench", "--source", "rc", "--log-level", "warning",
+                               *(["--engine", "compiled"] if engine else [])], env=ENV)
     try:
         if compiled:
             ready(gw)
@@ -214,7 +214,7 @@ def gateway_on_pty(compiled: bool = False) -> Iterator[tuple[int, int]]:
 
 
 def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate: float,
-                    clock: Callable[[], int], compiled: bool = False,
+                    clock: Callable[[], int], compiled: bool = False, engine: bool = False,
                     ) -> tuple[dict[int, int], dict[int, Any]]:
     """Packets through a gateway (or the compiled loop) to the subscriber
     ``sub_argv(port, count)`` starts: (write times, what the subscriber printed for each
@@ -222,7 +222,7 @@ def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate:
     from ifi_client.protocol.simulator import Simulator
 
     sim = Simulator()
-    with gateway_on_pty(compiled) as (master, port):
+    with gateway_on_pty(compiled, engine) as (master, port):
         sub = subprocess.Popen(sub_argv(port, count + WARMUP), stdout=subprocess.PIPE,
                                text=True, env=ENV)
         ready(sub)
@@ -233,20 +233,21 @@ def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate:
     return sent, got
 
 
-def measure_rust(count: int, rate: float, compiled: bool = False) -> list[int]:
+def measure_rust(count: int, rate: float, compiled: bool = False,
+                 engine: bool = False) -> list[int]:
     """Through the gateway to the Rust client's typed callback (wall-clock stamps both
     sides: Rust's monotonic clock cannot be read as a number)."""
     sent, got = through_gateway(
         lambda port, n: [str(RUST_SUB), f"tcp/127.0.0.1:{port}", str(n)], count, rate,
-        time.time_ns, compiled)
+        time.time_ns, compiled, engine)
     return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
 
 
-def measure_gateway(count: int, rate: float,
-                    compiled: bool = False) -> tuple[list[int], list[int]]:
+def measure_gateway(count: int, rate: float, compiled: bool = False,
+                    engine: bool = False) -> tuple[list[int], list[int]]:
     sent, got = through_gateway(
         lambda port, n: [sys.executable, __file__, "sub-gateway", str(port), str(n)], count,
-        rate, now_ns, compiled)
+        rate, now_ns, compiled, engine)
     timed = [i for i in range(WARMUP, count + WARMUP) if i in got]
     lat = [got[i][0] - sent[i] for i in timed]
     after_read = [got[i][1] for i in timed]  # from the gateway's read returning to the callback
@@ -317,6 +318,11 @@ def main() -> None:
         build_examples("--rust", "latency_sub")
     if args.compiled:
         build_examples("--compiled", "live_floor")
+        try:
+            subprocess.run(["cargo", "build", "--release", "--quiet", "--bin",
+                            "ifi-gateway-live"], cwd=ROOT / "clients/rust", check=True)
+        except (OSError, subprocess.CalledProcessError) as e:
+            raise SystemExit(f"--compiled: cannot build ifi-gateway-live: {e}") from None
     from ifi_client.protocol.packet import decode_packet
     from ifi_client.protocol.simulator import Simulator
 
@@ -346,6 +352,15 @@ def main() -> None:
         print(f"gateway to the Rust client's typed callback: median {um:6.3f} ms  p99 {up:6.3f} "
               f"ms; ratio to raw Zenoh: median {um / rm:.2f}x  p99 {up / rp:.2f}x")
     if args.compiled:
+        em, ep99 = summary(measure_gateway(args.packets, args.rate, engine=True)[0])
+        print(f"gateway --engine compiled to the Python client's typed callback: median "
+              f"{em:6.3f} ms  p99 {ep99:6.3f} ms; ratio to raw Zenoh: median {em / rm:.2f}x  "
+              f"p99 {ep99 / rp:.2f}x")
+        if args.rust:
+            xm, xp = summary(measure_rust(args.packets, args.rate, engine=True))
+            print(f"gateway --engine compiled to the Rust client's typed callback: median "
+                  f"{xm:6.3f} ms  p99 {xp:6.3f} ms; ratio to raw Zenoh: median {xm / rm:.2f}x  "
+                  f"p99 {xp / rp:.2f}x")
         cm, cp = summary(measure_gateway(args.packets, args.rate, compiled=True)[0])
         print(f"compiled loop to the Python client's typed callback: median {cm:6.3f} ms  p99 "
               f"{cp:6.3f} ms; ratio to raw Zenoh: median {cm / rm:.2f}x  p99 {cp / rp:.2f}x")

@@ -23,6 +23,7 @@ from gwutil import (
     Pty,
     client,
     ep,
+    free_port,
     reached_gateway,
     serve_args,
     wait_for,
@@ -215,3 +216,35 @@ def test_a_line_the_engine_should_not_say_is_logged_and_skipped(caplog) -> None:
     assert engine.decoder.team == 1234 and engine.published == 20
     skipped = [r for r in caplog.records if "skipped a line" in r.getMessage()]
     assert len(skipped) == 4
+
+
+@pytest.mark.e2e
+def test_the_engine_reads_a_trickled_packet_at_its_last_byte(tmp_path, procs) -> None:
+    """Two bytes a millisecond, as a USB adapter at 1 ms hands a packet over: with VMIN set
+    from the decoder's bytes_wanted, the engine reads each packet once (the recording keeps
+    one chunk a read), where it would read it thirteen times."""
+    import time
+
+    from ifi_client.protocol.recording import read_chunks
+
+    rec = tmp_path / "rec"
+    pty = Pty()
+    gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+                                           *COMPILED, port=free_port()))
+    wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
+    pty.write_paced([SIM.packet(i) for i in range(12)], rate_hz=100)  # locks
+    time.sleep(0.3)
+    trickled = [SIM.packet(i) for i in range(12, 32)]
+    for packet in trickled:
+        for i in range(0, 26, 2):
+            pty.write(packet[i:i + 2])
+            time.sleep(0.001)
+        time.sleep(0.01)
+    time.sleep(0.3)
+    gw.signal(signal.SIGTERM)
+    assert gw.wait(timeout=5) == 0
+    chunks = [d for _, d in read_chunks(rec)]
+    assert b"".join(chunks) == b"".join(SIM.packet(i) for i in range(32))
+    tail = chunks[-len(trickled) - 2:]  # the trickled packets' reads, and a margin
+    assert sum(len(c) for c in chunks) - sum(len(c) for c in tail) <= 12 * 26
+    assert len(chunks) <= 12 + len(trickled) + 4, [len(c) for c in chunks]

@@ -285,6 +285,24 @@ impl StreamDecoder {
         self.held.len() + usize::from(self.pending.is_some())
     }
 
+    /// How many more bytes must arrive before `receive_data` can return anything new, so an
+    /// I/O shell may wait for that many in one read (a tty's VMIN): the rest of the next
+    /// packet while locked (of its header, where a packet waits for its boundary); while
+    /// hunting, the bytes up to where the last hunt's checks ran out (at most a packet); 1
+    /// while the layout is still being proven. Waiting longer never loses a byte.
+    pub fn bytes_wanted(&self) -> usize {
+        let have = self.base + self.buf.len() as u64;
+        if !self.locked {
+            return self.hunt_at.saturating_sub(have).clamp(1, P as u64) as usize;
+        }
+        if self.proving {
+            return 1;
+        }
+        let next = self.last_start + P as i64;
+        let end = next + if self.pending.is_some() { HEADER } else { P } as i64;
+        (end - self.buf.len() as i64).clamp(1, P as i64) as usize
+    }
+
     /// Feed bytes that arrived at `rx_time_ns`.
     pub fn receive_data(&mut self, data: &[u8], rx_time_ns: u64) -> Vec<Event> {
         let mut events = Vec::new();
@@ -1199,6 +1217,27 @@ mod tests {
                 assert_eq!(waits.end_of_stream(), every.end_of_stream());
             }
         }
+    }
+
+    /// The Python twin's test of the same name, on a capture of a clean RC stream.
+    #[test]
+    fn bytes_wanted_is_the_rest_of_the_next_packet_once_locked() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/captures/rc-packet-number-counts.bin");
+        let data = std::fs::read(path).expect("a capture");
+        let mut d = StreamDecoder::new(Mode::Rc);
+        assert_eq!(d.bytes_wanted(), 1); // hunting: any byte may matter
+        d.receive_data(&data[..P * 10], 0);
+        assert!(d.locked() && d.bytes_wanted() == P);
+        d.receive_data(&data[P * 10..P * 10 + 10], 0);
+        assert_eq!(d.bytes_wanted(), 16);
+        d.receive_data(&data[P * 10 + 10..P * 11], 0);
+        assert_eq!(d.bytes_wanted(), P);
+        d.receive_data(&[0, 0], 0); // no marker: the lock goes
+        assert!(!d.locked() && d.bytes_wanted() == 1);
+        let mut c = StreamDecoder::new(Mode::Rc).with_confirm(true);
+        c.receive_data(&data[..P * 10], 0);
+        assert!(c.locked() && c.held() == 1 && c.bytes_wanted() == HEADER);
     }
 
     /// Remembered runs and steps (carried a packet on, as tied phases move) against the same

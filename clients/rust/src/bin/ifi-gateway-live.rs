@@ -6,6 +6,7 @@
 //!
 //! - stdin: the Zenoh config as one line of JSON, then commands: `put <key> <hex>` (publish
 //!   and keep for queries: health, map), `open` (open the device again after a reconnect).
+//! - The device: read with the tty's VMIN following the decoder's `bytes_wanted`.
 //! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`, `{"lost":
 //!   reason}` when a read fails, and twice a second a batch of the reads (for recording), the
 //!   decoder's events (for the log) and its counters (for health).
@@ -394,6 +395,7 @@ fn read_device(
         }
     };
     let mut buf = [0u8; 4096];
+    let mut vmin = Vmin::new(&port);
     loop {
         let n = match port.read(&mut buf) {
             Ok(0) => {
@@ -454,8 +456,51 @@ fn read_device(
                 other => noted.extend(event_json(other)),
             }
         }
+        let wanted = decoder
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .bytes_wanted();
+        vmin.set(wanted);
         let mut b = batch.lock().unwrap_or_else(|e| e.into_inner());
         b.reads.push(json!([t, bytes_to_hex(&buf[..n])]));
         b.events.extend(noted);
+    }
+}
+
+/// The tty's VMIN, from the decoder's `bytes_wanted` (VTIME 0): a packet that a USB adapter
+/// hands over two bytes a millisecond wakes the reader once, at its last byte. A device
+/// that refuses keeps waking for every byte.
+struct Vmin {
+    fd: std::os::fd::RawFd,
+    now: Option<usize>,
+    works: bool,
+}
+
+impl Vmin {
+    fn new(port: &std::fs::File) -> Vmin {
+        use std::os::fd::AsRawFd;
+        Vmin {
+            fd: port.as_raw_fd(),
+            now: None,
+            works: true,
+        }
+    }
+
+    fn set(&mut self, count: usize) {
+        let count = count.clamp(1, 255);
+        if !self.works || self.now == Some(count) {
+            return;
+        }
+        // SAFETY: a termios the kernel fills, for an fd this reader owns and keeps open.
+        let ok = unsafe {
+            let mut attr: libc::termios = std::mem::zeroed();
+            libc::tcgetattr(self.fd, &mut attr) == 0 && {
+                attr.c_cc[libc::VMIN] = count as libc::cc_t;
+                attr.c_cc[libc::VTIME] = 0;
+                libc::tcsetattr(self.fd, libc::TCSANOW, &attr) == 0
+            }
+        };
+        self.works = ok;
+        self.now = Some(count);
     }
 }

@@ -158,6 +158,7 @@ class Engine:
         self._first = threading.Event()
         self._fatal = ""
         self._reader: threading.Thread | None = None
+        self._reopening = threading.Lock()  # one reopen at a time, whichever engine asked
 
     # -- the process ---------------------------------------------------------------------------
 
@@ -271,8 +272,9 @@ class Engine:
             self._fatal = _one_line(Exception(str(msg["fatal"])))
             self._first.set()
         elif "lost" in msg:
-            threading.Thread(target=self._reopen, args=(str(msg["lost"])[:300],),
-                             name="reopen", daemon=True).start()
+            if self._reopening.acquire(blocking=False):
+                threading.Thread(target=self._reopen, args=(str(msg["lost"])[:300],),
+                                 name="reopen", daemon=True).start()
         elif "stats" in msg:
             self._on_batch(msg)
 
@@ -301,16 +303,21 @@ class Engine:
     def _reopen(self, reason: str) -> None:
         """The engine lost the device: reopen it here (backoff, logs, the port's checks),
         then have the engine read it again; the recording marks the gap."""
-        source = self.source
-        source._lost(reason)
-        while not self._stop.is_set():
-            source.read()  # closed: waits its backoff and tries to open
-            if source.state is SourceState.OPEN:
-                break
-        if self._stop.is_set():
-            return
-        source.want(1)
-        gw = self.gateway
-        if gw is not None and gw.recorder is not None:
-            gw._record(time.time_ns(), RESET)
-        self._send("open")
+        try:
+            source = self.source
+            was_open = source.state is SourceState.OPEN  # else never there: still waiting
+            if was_open:
+                source._lost(reason)
+            while not self._stop.is_set():
+                source.read()  # closed: waits its backoff and tries to open
+                if source.state is SourceState.OPEN:
+                    break
+            if self._stop.is_set():
+                return
+            source.want(1)
+            gw = self.gateway
+            if was_open and gw is not None and gw.recorder is not None:
+                gw._record(time.time_ns(), RESET)
+            self._send("open")
+        finally:
+            self._reopening.release()

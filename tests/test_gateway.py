@@ -252,9 +252,10 @@ def test_unplug_and_replug_resumes(tmp_path, router, procs, engine) -> None:
     assert "lost" in gw.text() and gw.proc.poll() is None
 
 
-def test_missing_device_at_start_is_waited_for(tmp_path, router, procs) -> None:
+@ENGINES
+def test_missing_device_at_start_is_waited_for(tmp_path, router, procs, engine) -> None:
     link = tmp_path / "ttyLATER"
-    gw = start(procs, tmp_path, serve_args("--serial", str(link), connect=router))
+    gw = start(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
     with client(router) as c:
         got = Collector()
         c.subscribe("*", callback=got, history=False)

@@ -145,7 +145,6 @@ class Engine:
         self.source = source
         self.prefix = prefix
         self.name = name
-        self.options = options
         self._stop = stop
         self._proc: subprocess.Popen[str] | None = None
         self._stdin_lock = threading.Lock()

@@ -371,6 +371,21 @@ def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
     return SerialSource(args.serial, args.baud, stop)
 
 
+def _open_recorder(args: argparse.Namespace, name: str,
+                   close: Any) -> RecordingWriter | None:
+    """``--record``'s writer, or None; a folder it cannot write calls ``close`` and is a
+    usage error."""
+    if not args.record:
+        return None
+    try:
+        recorder = RecordingWriter(args.record, int(args.record_max_mb * 2**20), name)
+    except OSError as e:
+        close()
+        raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+    log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
+    return recorder
+
+
 def _check_compiled(args: argparse.Namespace) -> str:
     """The engine binary, or UsageError for a source or platform it cannot serve."""
     if not args.serial or _is_url(args.serial):
@@ -390,14 +405,7 @@ def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
     assert isinstance(source, SerialSource)
     engine = Engine(args.engine_binary, options, source, args.prefix, name, args.source,
                     args.confirm, args.battery_scale, stop)
-    recorder = None
-    if args.record:
-        try:
-            recorder = RecordingWriter(args.record, int(args.record_max_mb * 2**20), name)
-        except OSError as e:
-            source.close()
-            raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
-        log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
+    recorder = _open_recorder(args, name, source.close)
     gw = Gateway(source, engine.decoder, engine, recorder, stop)  # type: ignore[arg-type]
     gw.team_map = team_map
     engine.gateway = gw
@@ -450,16 +458,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except PublisherError as e:
         source.close()
         raise UsageError(str(e)) from None
-    recorder = None
-    if args.record:
-        try:
-            recorder = RecordingWriter(args.record, int(args.record_max_mb * 2**20), name)
-        except OSError as e:
-            source.close()
-            publisher.close()
-            raise UsageError(f"cannot record to {args.record}: {e.strerror}") from None
+    recorder = _open_recorder(args, name, lambda: (source.close(), publisher.close()))
+    if recorder is not None:
         source.idle_timeout = FLUSH_EVERY_S  # the reader flushes the recording when idle too
-        log.info("recording to %s/%s-<UTC time>-NNN.ifirec", os.path.abspath(args.record), name)
     decoder = StreamDecoder(source="auto" if args.simulate else args.source,
                             battery_scale=args.battery_scale,
                             build=encoded_builder(args.battery_scale))

@@ -61,3 +61,12 @@ def router() -> Iterator[int]:
         yield port
     finally:
         session.close()
+
+
+@pytest.fixture
+def procs() -> Iterator[list[Any]]:
+    """Gateway subprocesses a test started (gwutil.start_gateway), stopped after it."""
+    started: list[Any] = []
+    yield started
+    for p in started:
+        p.stop()

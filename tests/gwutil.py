@@ -203,3 +203,26 @@ def assert_delivered_in_order(got: list[int], sent: list[int], min_fraction: flo
     assert got == sorted(got, key=sent.index), "out of order"
     assert set(got) <= set(sent), "something arrived that was not sent"
     assert len(got) >= min_fraction * len(sent), f"only {len(got)} of {len(sent)} arrived"
+
+
+def start_gateway(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayProc:
+    """A gateway subprocess, stopped by the ``procs`` fixture (conftest.py)."""
+    g = GatewayProc(args, tmp_path / f"gateway{len(procs)}.log")
+    procs.append(g)
+    return g
+
+
+def run_serve(*args: str, timeout: float = 30,
+              env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gateway", "serve", *args],
+                          capture_output=True, timeout=timeout, env=env or ENV, text=True)
+
+
+def assert_one_line(p: subprocess.CompletedProcess, *words: str) -> None:
+    """A usage error: exit code 2 and one line on stderr holding ``words``, no traceback."""
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]

@@ -9,10 +9,7 @@ import json
 import os
 import signal
 import socket
-import subprocess
-import sys
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -21,11 +18,14 @@ from gwutil import (
     Collector,
     GatewayProc,
     Pty,
+    assert_one_line,
     client,
     ep,
     free_port,
     reached_gateway,
+    run_serve,
     serve_args,
+    start_gateway,
     wait_for,
 )
 
@@ -38,20 +38,6 @@ from ifi_client.protocol.stream import SyncAcquired
 
 SIM = Simulator(source="rc", team=1234)
 COMPILED = ["--engine", "compiled"]
-
-
-@pytest.fixture
-def procs() -> Iterator[list[GatewayProc]]:
-    started: list[GatewayProc] = []
-    yield started
-    for p in started:
-        p.stop()
-
-
-def start(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayProc:
-    g = GatewayProc(args, tmp_path / f"gateway{len(procs)}.log")
-    procs.append(g)
-    return g
 
 
 def engine_pid(gw: GatewayProc) -> int:
@@ -72,7 +58,7 @@ def test_a_pinned_client_takes_everything_from_the_engines_one_session(tmp_path,
     import zenoh
 
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, *COMPILED, connect=router))
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, *COMPILED, connect=router))
     evil_config = zenoh.Config()
     evil_config.insert_json5("mode", '"client"')
     evil_config.insert_json5("connect/endpoints", f'["{ep(router)}"]')
@@ -102,7 +88,8 @@ def test_a_pinned_client_takes_everything_from_the_engines_one_session(tmp_path,
 def test_an_engine_that_dies_is_started_again_and_goes_on_counting(tmp_path, router,
                                                                    procs) -> None:
     pty = Pty()
-    gw = start(procs, tmp_path, serve_args("--serial", pty.device, *COMPILED, connect=router))
+    gw = start_gateway(procs, tmp_path,
+                       serve_args("--serial", pty.device, *COMPILED, connect=router))
     with client(router) as c:
         got = Collector()
         c.subscribe("*", callback=got, history=False)
@@ -121,19 +108,6 @@ def test_an_engine_that_dies_is_started_again_and_goes_on_counting(tmp_path, rou
         seqs = [f.seq for f in got.frames()]
         assert seqs == list(range(60))
         assert "exited" in gw.text() and gw.proc.poll() is None
-
-
-def run_serve(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gateway", "serve", *args],
-                          capture_output=True, timeout=30, env=env or ENV, text=True)
-
-
-def assert_one_line(p: subprocess.CompletedProcess, *words: str) -> None:
-    assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
-    for w in words:
-        assert w in lines[0], lines[0]
 
 
 @pytest.mark.e2e
@@ -229,7 +203,7 @@ def test_the_engine_reads_a_trickled_packet_at_its_last_byte(tmp_path, procs) ->
 
     rec = tmp_path / "rec"
     pty = Pty()
-    gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+    gw = start_gateway(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
                                            *COMPILED, port=free_port()))
     wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
     pty.write_paced([SIM.packet(i) for i in range(12)], rate_hz=100)  # locks

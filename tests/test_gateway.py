@@ -11,21 +11,21 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from gwutil import (
     ENV,
     Collector,
-    GatewayProc,
     Pty,
     assert_delivered_in_order,
+    assert_one_line,
     client,
     ep,
     free_port,
     reached_gateway,
+    run_serve,
     serve_args,
+    start_gateway,
     wait_for,
     without_time,
 )
@@ -38,20 +38,6 @@ from ifi_client.protocol.stream import StreamDecoder
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
 SIM = Simulator(source="rc", team=1234)
-
-
-@pytest.fixture
-def procs() -> Iterator[list[GatewayProc]]:
-    started: list[GatewayProc] = []
-    yield started
-    for p in started:
-        p.stop()
-
-
-def start(procs: list[GatewayProc], tmp_path: Path, args: list[str]) -> GatewayProc:
-    g = GatewayProc(args, tmp_path / f"gateway{len(procs)}.log")
-    procs.append(g)
-    return g
 
 
 def expected_frames(data: bytes) -> list[Frame]:
@@ -74,7 +60,7 @@ ENGINES = pytest.mark.parametrize("engine", [[], ["--engine", "compiled"]],
 def test_every_message_arrives_once_with_the_right_fields(tmp_path, router, procs,
                                                           engine) -> None:
     pty = Pty(tmp_path / "ttyIFI")
-    gw = start(procs, tmp_path, serve_args("--serial", pty.device, *engine, connect=router))
+    gw = start_gateway(procs, tmp_path, serve_args("--serial", pty.device, *engine, connect=router))
     with client(router) as c:
         frames, raws = Collector(), Collector()
         c.subscribe("*", callback=frames, history=False)
@@ -106,7 +92,7 @@ LATE_JOINER_BOUND_S = 2.0
 def test_late_joiner_gets_the_latest_value_at_once(tmp_path, procs, engine) -> None:
     port = free_port()
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, *engine, port=port))  # peer
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, *engine, port=port))  # peer
     with client(port) as c:
         wait_for(lambda: gateway_alive(c), what="gateway")
         pty.write_paced([SIM.packet(i) for i in range(60)], rate_hz=400)
@@ -172,7 +158,7 @@ def spawn_subscriber(port: int, count: int) -> subprocess.Popen:
 def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, router,
                                                                     procs) -> None:
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
     count = 200
     subs = [spawn_subscriber(router, count) for _ in range(10)]
     try:
@@ -197,7 +183,7 @@ def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None
     # Both subscribers connect straight to the gateway: only its own queues are in play.
     port = free_port()
     pty = Pty()
-    start(procs, tmp_path, serve_args("--serial", pty.device, port=port))
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, port=port))
     stuck = spawn_subscriber(port, 10**6)
     try:
         assert stuck.stdout is not None and stuck.stdout.readline().strip() == "ready"
@@ -226,7 +212,7 @@ def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None
 def test_unplug_and_replug_resumes(tmp_path, router, procs, engine) -> None:
     link = tmp_path / "ttyUSB-IFI"
     pty = Pty(link)
-    gw = start(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
+    gw = start_gateway(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
     with client(router) as c:
         got = Collector()
         c.subscribe("*", team=1234, callback=got, history=False)
@@ -255,7 +241,7 @@ def test_unplug_and_replug_resumes(tmp_path, router, procs, engine) -> None:
 @ENGINES
 def test_missing_device_at_start_is_waited_for(tmp_path, router, procs, engine) -> None:
     link = tmp_path / "ttyLATER"
-    gw = start(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
+    gw = start_gateway(procs, tmp_path, serve_args("--serial", str(link), *engine, connect=router))
     with client(router) as c:
         got = Collector()
         c.subscribe("*", callback=got, history=False)
@@ -294,7 +280,7 @@ def start_router(port: int) -> subprocess.Popen:
 
 def test_router_restart_in_client_mode(tmp_path, procs) -> None:
     port = free_port()
-    gw = start(procs, tmp_path, serve_args("--simulate", connect=port))
+    gw = start_gateway(procs, tmp_path, serve_args("--simulate", connect=port))
     time.sleep(1.0)  # the gateway starts before its router: it must keep trying
     assert gw.proc.poll() is None
     router = start_router(port)
@@ -321,7 +307,7 @@ def test_router_restart_in_client_mode(tmp_path, procs) -> None:
 def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs, engine) -> None:
     rec = tmp_path / "rec"
     pty = Pty()
-    live = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+    live = start_gateway(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
                                              *engine, connect=router))
     inj = FaultInjector(Faults(noise=0.05, drop=0.02), seed=4)
     stream = b"".join(inj.apply(SIM.packet(i)) for i in range(200))
@@ -345,7 +331,8 @@ def test_record_then_replay_gives_the_same_messages(tmp_path, router, procs, eng
         b_frames, b_raw = Collector(), Collector()
         c.subscribe("*", callback=b_frames, history=False)
         c.subscribe("raw", callback=b_raw, history=False)
-        start(procs, tmp_path, serve_args("--replay", str(rec), "--speed", "4", connect=router))
+        start_gateway(procs, tmp_path,
+                      serve_args("--replay", str(rec), "--speed", "4", connect=router))
         wait_for(lambda: len(b_frames) >= len(a_frames) and len(b_raw) >= len(a_raw),
                  timeout=30, what="replayed frames")
         time.sleep(0.3)
@@ -362,7 +349,7 @@ def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, s
     rec = tmp_path / "rec"
     pty = Pty()
     port = free_port()
-    gw = start(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
+    gw = start_gateway(procs, tmp_path, serve_args("--serial", pty.device, "--record", str(rec),
                                            *engine, port=port))
     wait_for(lambda: "gateway test-gw" in gw.text(), what="start-up")
     data = SIM.stream(100)
@@ -374,20 +361,6 @@ def test_signal_shuts_down_cleanly_with_the_recording_flushed(tmp_path, procs, s
     assert gw.wait(timeout=2.0) == 0  # the promise: clean shutdown within 2 s
     assert b"".join(d for _, d in read_chunks(rec)) == data
     assert "Traceback" not in gw.text()
-
-
-def run_serve(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gateway", "serve", *args],
-                          capture_output=True, timeout=timeout, env=ENV, text=True)
-
-
-def assert_one_line(p: subprocess.CompletedProcess, *words: str) -> None:
-    assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, p.stderr
-    assert "Traceback" not in p.stderr
-    for w in words:
-        assert w in lines[0], lines[0]
 
 
 def test_bad_flags_and_sources(tmp_path) -> None:
@@ -450,7 +423,7 @@ def test_permission_denied_names_the_dialout_group(tmp_path) -> None:
 
 def test_ifi_watch_json_lines(tmp_path, procs) -> None:
     port = free_port()
-    start(procs, tmp_path, serve_args("--simulate", port=port))
+    start_gateway(procs, tmp_path, serve_args("--simulate", port=port))
     with client(port) as c:
         wait_for(lambda: gateway_alive(c), what="gateway")
     p = subprocess.run([sys.executable, "-m", "ifi_client.tools.watch", "--json", "--count", "6",
@@ -471,7 +444,7 @@ def test_a_replay_that_ends_publishes_what_the_decoder_held(tmp_path, router, pr
     with client(router) as c:
         got = Collector()
         c.subscribe("*", callback=got, history=False)
-        start(procs, tmp_path, serve_args("--replay", str(capture), connect=router))
+        start_gateway(procs, tmp_path, serve_args("--replay", str(capture), connect=router))
         wait_for(lambda: len(got) >= 5, what="the five held frames")
         assert [f.raw for f in got.frames()] == [oi.packet(i) for i in range(5)]
         assert {f.FRAME for f in got.frames()} == {"oi"}

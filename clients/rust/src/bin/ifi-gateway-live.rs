@@ -309,15 +309,7 @@ fn main() -> ExitCode {
             (zenoh.clone(), out.clone(), batch.clone(), decoder.clone());
         std::thread::spawn(move || loop {
             std::thread::sleep(BATCH_EVERY);
-            // Nothing read, nothing to say: an idle line costs the gateway no wake-ups.
-            if !batch
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .reads
-                .is_empty()
-            {
-                send_batch(&zenoh, &batch, &decoder, &out);
-            }
+            send_batch(&zenoh, &batch, &decoder, &out);
         });
     }
     // Commands from the gateway until it closes stdin.
@@ -337,18 +329,12 @@ fn main() -> ExitCode {
         }
     }
     // The gateway is stopping: what was read since the last batch goes to its recording.
-    if !batch
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .reads
-        .is_empty()
-    {
-        send_batch(&zenoh, &batch, &decoder, &out);
-    }
+    send_batch(&zenoh, &batch, &decoder, &out);
     ExitCode::SUCCESS
 }
 
-/// The reads and events since the last batch, and the decoder's counters.
+/// The reads and events since the last batch, and the decoder's counters; nothing when
+/// nothing was read, so an idle line costs the gateway no wake-ups.
 fn send_batch(
     zenoh: &Zenoh,
     batch: &Mutex<Batch>,
@@ -356,6 +342,9 @@ fn send_batch(
     out: &Mutex<std::io::Stdout>,
 ) {
     let taken = std::mem::take(&mut *batch.lock().unwrap_or_else(|e| e.into_inner()));
+    if taken.reads.is_empty() {
+        return;
+    }
     let d = decoder.lock().unwrap_or_else(|e| e.into_inner());
     let s = &d.stats;
     let stats = json!({

@@ -194,10 +194,13 @@ class Engine:
             proc = self._proc
             if proc is None:
                 return
+            ran = time.monotonic()
             code = proc.wait()  # no wake-ups while it runs
             if self._stop.is_set() or self._proc is not proc:
                 return
             log.error("%s exited with %s; starting it again", ENGINE, code)
+            if time.monotonic() - ran > 60:  # it had been running well: no backoff left
+                delay = 0.2
             self.state = SessionState.CONNECTING
             if self._stop.wait(delay):
                 return

@@ -134,7 +134,7 @@ class Engine:
 
     def __init__(self, binary: str, options: SessionOptions, source: SerialSource, prefix: str,
                  name: str, mode: str, confirm: bool, battery_scale: float,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, record: bool = False) -> None:
         config = options.to_config()
         _tune_for_telemetry(config)
         self._config_line = json.dumps(json.loads(str(config)))
@@ -142,6 +142,8 @@ class Engine:
                       "--source", mode, "--battery-scale", repr(battery_scale)]
         if confirm:
             self._argv.append("--confirm")
+        if record:  # the reads themselves only for a recording; else only how many bytes
+            self._argv.append("--reads")
         self.source = source
         self.prefix = prefix
         self.name = name
@@ -286,12 +288,13 @@ class Engine:
         events = msg.get("events", [])
         if not isinstance(reads, list) or not isinstance(events, list):
             raise ValueError("reads and events are lists")
+        read_bytes = _count(msg, "read_bytes")
+        if gw is not None:
+            gw.bytes_read += read_bytes
         for t, data in reads:
             chunk = bytes.fromhex(data)
-            if gw is not None:
-                gw.bytes_read += len(chunk)
-                if gw.recorder is not None:
-                    gw._record(int(t), chunk)
+            if gw is not None and gw.recorder is not None:
+                gw._record(int(t), chunk)
         if gw is not None and gw.recorder is not None:
             gw._record(None, b"")
         self.decoder.update(msg["stats"])

@@ -404,7 +404,7 @@ def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
     """serve, with the compiled engine reading, decoding and publishing (gateway/live.py)."""
     assert isinstance(source, SerialSource)
     engine = Engine(args.engine_binary, options, source, args.prefix, name, args.source,
-                    args.confirm, args.battery_scale, stop)
+                    args.confirm, args.battery_scale, stop, record=bool(args.record))
     recorder = _open_recorder(args, name, source.close)
     gw = Gateway(source, engine.decoder, engine, recorder, stop)  # type: ignore[arg-type]
     gw.team_map = team_map

@@ -73,6 +73,9 @@ def test_a_pinned_client_takes_everything_from_the_engines_one_session(tmp_path,
         wait_for(lambda: len(got) >= 60 and len(raws) >= 60, what="60 frames and raw packets")
         frames = got.frames()
         assert [f.seq for f in frames] == list(range(60))
+        # Not recording, the engine reports how many bytes it read, not the bytes.
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.bytes_read == 60 * 26, what="health counting every byte read")
         assert [r.seq for r in raws.raws()] == list(range(60))
         status = next(f for f in reversed(frames) if isinstance(f, StatusFrame))
         answer = c.latest("status", 1234)
@@ -182,14 +185,15 @@ def test_a_line_the_engine_should_not_say_is_logged_and_skipped(caplog) -> None:
     source.url = "/dev/ttyIFI"
     engine = Engine("ifi-gateway-live", SessionOptions(mode="peer", multicast=False), source,
                     "ifi", "gw", "auto", False, 0.06109375, threading.Event())
-    lines = ['{"zenoh": "open"}', "not json", '{"stats": {"bytes_in": -5}}', "[1, 2]",
-             '{"reads": [[1, "zz"]], "events": [], "stats": {}}',
-             json.dumps({"reads": [], "events": [], "stats": _stats()})]
+    lines = ['{"zenoh": "open"}', "not json", '{"read_bytes": 0, "stats": {"bytes_in": -5}}',
+             "[1, 2]", '{"read_bytes": 2, "reads": [[1, "zz"]], "events": [], "stats": {}}',
+             '{"read_bytes": -2, "reads": [], "events": [], "stats": {}}',
+             json.dumps({"read_bytes": 26, "reads": [], "events": [], "stats": _stats()})]
     engine._read(io.StringIO("\n".join(lines) + "\n"))
     assert str(engine.state) == "open"
     assert engine.decoder.team == 1234 and engine.published == 20
     skipped = [r for r in caplog.records if "skipped a line" in r.getMessage()]
-    assert len(skipped) == 4
+    assert len(skipped) == 5
 
 
 @pytest.mark.e2e

@@ -8,12 +8,13 @@
 //!   and keep for queries: health, map), `open` (open the device again after a reconnect).
 //! - The device: read with the tty's VMIN following the decoder's `bytes_wanted`.
 //! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`, `{"lost":
-//!   reason}` when a read fails, and twice a second a batch of the reads (for recording), the
+//!   reason}` when a read fails, and twice a second a batch: how many bytes were read, the
+//!   reads themselves with `--reads` (for recording), the
 //!   decoder's events (for the log) and its counters (for health).
 //!
 //! ```text
 //! ifi-gateway-live --device PATH --prefix P --name N [--source auto|rc|oi] [--confirm]
-//!     [--battery-scale VOLTS] [--first-seq N]
+//!     [--battery-scale VOLTS] [--first-seq N] [--reads]
 //! ```
 
 use std::collections::HashMap;
@@ -32,7 +33,8 @@ use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
 
 const USAGE: &str = "usage: ifi-gateway-live --device PATH --prefix P --name N \
-[--source auto|rc|oi] [--confirm] [--battery-scale VOLTS] [--first-seq N] < CONFIG-AND-COMMANDS";
+[--source auto|rc|oi] [--confirm] [--battery-scale VOLTS] [--first-seq N] [--reads] \
+< CONFIG-AND-COMMANDS";
 const BATCH_EVERY: Duration = Duration::from_millis(500);
 /// Keys a gateway publishes: 5 a team, health, map; bounded by the 4096 teams.
 const MAX_KEYS: usize = 4096 * 6 + 8;
@@ -45,6 +47,8 @@ struct Options {
     confirm: bool,
     battery_scale: f64,
     first_seq: u64,
+    /// Report every read (the gateway records them); without, only how many bytes.
+    reads: bool,
 }
 
 fn parse_args() -> Result<Options, String> {
@@ -52,6 +56,7 @@ fn parse_args() -> Result<Options, String> {
     let (mut device, mut prefix, mut name) = (None, None, None);
     let (mut mode, mut confirm, mut battery_scale) = (Mode::Auto, false, None);
     let mut first_seq = 0;
+    let mut reads = false;
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or(format!("{a} needs a value"));
         match a.as_str() {
@@ -67,6 +72,7 @@ fn parse_args() -> Result<Options, String> {
                 }
             }
             "--confirm" => confirm = true,
+            "--reads" => reads = true,
             "--first-seq" => {
                 let v = value()?;
                 first_seq = v.parse().map_err(|_| format!("bad --first-seq {v}"))?;
@@ -86,6 +92,7 @@ fn parse_args() -> Result<Options, String> {
         confirm,
         battery_scale: battery_scale.unwrap_or(ifi_client::messages::DEFAULT_BATTERY_SCALE),
         first_seq,
+        reads,
     })
 }
 
@@ -217,6 +224,7 @@ impl Zenoh {
 /// What the reader collects between batches.
 #[derive(Default)]
 struct Batch {
+    read_bytes: usize,
     reads: Vec<Value>,
     events: Vec<Value>,
 }
@@ -342,7 +350,7 @@ fn send_batch(
     out: &Mutex<std::io::Stdout>,
 ) {
     let taken = std::mem::take(&mut *batch.lock().unwrap_or_else(|e| e.into_inner()));
-    if taken.reads.is_empty() {
+    if taken.read_bytes == 0 {
         return;
     }
     let d = decoder.lock().unwrap_or_else(|e| e.into_inner());
@@ -364,7 +372,8 @@ fn send_batch(
     drop(d);
     say(
         out,
-        &json!({"reads": taken.reads, "events": taken.events, "stats": stats}),
+        &json!({"read_bytes": taken.read_bytes, "reads": taken.reads,
+                "events": taken.events, "stats": stats}),
     );
 }
 
@@ -451,7 +460,10 @@ fn read_device(
             .bytes_wanted();
         vmin.set(wanted);
         let mut b = batch.lock().unwrap_or_else(|e| e.into_inner());
-        b.reads.push(json!([t, bytes_to_hex(&buf[..n])]));
+        b.read_bytes += n;
+        if opts.reads {
+            b.reads.push(json!([t, bytes_to_hex(&buf[..n])]));
+        }
         b.events.extend(noted);
     }
 }

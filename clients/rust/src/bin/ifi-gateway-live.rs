@@ -7,10 +7,11 @@
 //! - stdin: the Zenoh config as one line of JSON, then commands: `put <key> <hex>` (publish
 //!   and keep for queries: health, map), `open` (open the device again after a reconnect).
 //! - The device: read with the tty's VMIN following the decoder's `bytes_wanted`.
-//! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`, `{"lost":
-//!   reason}` when a read fails, and twice a second a batch: how many bytes were read, the
-//!   reads themselves with `--reads` (for recording), the
-//!   decoder's events (for the log) and its counters (for health).
+//! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`,
+//!   `{"fatal": reason}` for a session that can never open, `{"lost": reason}` when a read
+//!   fails, and twice a second a batch: how many bytes were read, the reads themselves with
+//!   `--reads` (for recording), the decoder's events (for the log) and its counters (for
+//!   health).
 //!
 //! ```text
 //! ifi-gateway-live --device PATH --prefix P --name N [--source auto|rc|oi] [--confirm]

@@ -216,18 +216,14 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool,
 
 
 def build_compiled() -> None:
-    """``--compiled``: clients/rust/examples/live_floor.rs in release mode (minutes the first
-    time)."""
-    try:
-        subprocess.run(["cargo", "build", "--release", "--quiet", "--example", "live_floor"],
-                       cwd=ROOT / "clients/rust", check=True)
-    except (OSError, subprocess.CalledProcessError) as e:
-        raise SystemExit(f"--compiled: cannot build the compiled loop: {e}") from None
-    try:
-        subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "ifi-gateway-live"],
-                       cwd=ROOT / "clients/rust", check=True)
-    except (OSError, subprocess.CalledProcessError) as e:
-        raise SystemExit(f"--compiled: cannot build ifi-gateway-live: {e}") from None
+    """``--compiled``: the compiled loop (examples/live_floor.rs) and the gateway's compiled
+    engine (ifi-gateway-live), in release mode (minutes the first time)."""
+    for kind, name in (("example", "live_floor"), ("bin", "ifi-gateway-live")):
+        try:
+            subprocess.run(["cargo", "build", "--release", "--quiet", f"--{kind}", name],
+                           cwd=ROOT / "clients/rust", check=True)
+        except (OSError, subprocess.CalledProcessError) as e:
+            raise SystemExit(f"--compiled: cannot build the Rust {kind} {name}: {e}") from None
 
 
 def spread(values: list[float]) -> str:
@@ -242,7 +238,8 @@ def main() -> None:
     ap.add_argument("--trickle", action="store_true",
                     help="write each packet two bytes a millisecond (a USB adapter at 1 ms)")
     ap.add_argument("--compiled", action="store_true",
-                    help="also a compiled read-decode-put loop (builds it with cargo)")
+                    help="also the compiled read-decode-put loop and the gateway on --engine "
+                         "compiled (builds both with cargo)")
     args = ap.parse_args()
     if args.compiled:
         build_compiled()

@@ -173,16 +173,18 @@ RUST_SUB = ROOT / "clients/rust/target/release/examples/latency_sub"
 COMPILED = ROOT / "clients/rust/target/release/examples/live_floor"
 
 
-def build_examples(flag: str, *names: str) -> None:
-    """Release builds of the Rust examples a flag needs (minutes the first time):
-    ``latency_sub`` is the Rust client's typed subscriber, ``live_floor`` the compiled
-    read-decode-put loop."""
-    for name in names:
+def build_rust(flag: str, *targets: str) -> None:
+    """Release builds of the Rust targets a flag needs (minutes the first time), each
+    ``example:NAME`` or ``bin:NAME``: the example ``latency_sub`` is the Rust client's typed
+    subscriber, ``live_floor`` the compiled read-decode-put loop; the bin
+    ``ifi-gateway-live`` is the gateway's compiled engine."""
+    for target in targets:
+        kind, name = target.split(":")
         try:
-            subprocess.run(["cargo", "build", "--release", "--quiet", "--example", name],
+            subprocess.run(["cargo", "build", "--release", "--quiet", f"--{kind}", name],
                            cwd=ROOT / "clients/rust", check=True)
         except (OSError, subprocess.CalledProcessError) as e:
-            raise SystemExit(f"{flag}: cannot build the Rust example {name}: {e}") from None
+            raise SystemExit(f"{flag}: cannot build the Rust {kind} {name}: {e}") from None
 
 
 @contextlib.contextmanager
@@ -311,18 +313,13 @@ def main() -> None:
     ap.add_argument("--rust", action="store_true",
                     help="also through the gateway to the Rust client (builds it with cargo)")
     ap.add_argument("--compiled", action="store_true",
-                    help="also through the compiled read-decode-put loop instead of the gateway "
-                         "(builds it with cargo)")
+                    help="also through the gateway on --engine compiled, and the compiled "
+                         "read-decode-put loop in its place (builds both with cargo)")
     args = ap.parse_args()
     if args.rust:
-        build_examples("--rust", "latency_sub")
+        build_rust("--rust", "example:latency_sub")
     if args.compiled:
-        build_examples("--compiled", "live_floor")
-        try:
-            subprocess.run(["cargo", "build", "--release", "--quiet", "--bin",
-                            "ifi-gateway-live"], cwd=ROOT / "clients/rust", check=True)
-        except (OSError, subprocess.CalledProcessError) as e:
-            raise SystemExit(f"--compiled: cannot build ifi-gateway-live: {e}") from None
+        build_rust("--compiled", "example:live_floor", "bin:ifi-gateway-live")
     from ifi_client.protocol.packet import decode_packet
     from ifi_client.protocol.simulator import Simulator
 

@@ -371,6 +371,20 @@ def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
     return SerialSource(args.serial, args.baud, stop)
 
 
+def _stop_on_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop``; the main thread then shuts everything down in order."""
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def _until_stopped(stop: threading.Event) -> None:
+    while not stop.wait(5.0):  # a signal interrupts the wait at once
+        pass
+
+
 def _open_recorder(args: argparse.Namespace, name: str,
                    close: Any) -> RecordingWriter | None:
     """``--record``'s writer, or None; a folder it cannot write calls ``close`` and is a
@@ -417,17 +431,12 @@ def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
         source.close()
         raise UsageError(str(e)) from None
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    _stop_on_signals(stop)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode, compiled "
              "engine)", name, source.name, args.prefix, options.effective_mode)
     health = threading.Thread(target=gw.run_health, name="health", daemon=True)
     health.start()
-    while not stop.wait(5.0):
-        pass
+    _until_stopped(stop)
     health.join(timeout=1.5)
     engine.close()
     gw.close_recording()
@@ -468,11 +477,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
     gw.team_map = team_map
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    _stop_on_signals(stop)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
              source.name, args.prefix, options.effective_mode)
     if args.replay and publisher.session is not None:
@@ -487,8 +492,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     health = threading.Thread(target=gw.run_health, name="health", daemon=True)
     reader.start()
     health.start()
-    while not stop.wait(5.0):  # a signal interrupts the wait at once
-        pass
+    _until_stopped(stop)
     source.wake()  # a serial read may be blocked with no timeout
     reader.join(timeout=1.0)
     health.join(timeout=0.5)

@@ -412,10 +412,10 @@ fn read_device(
             }
         };
         let t = now_ns();
-        let events = decoder
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .receive_data(&buf[..n], t);
+        let (events, wanted) = {
+            let mut d = decoder.lock().unwrap_or_else(|e| e.into_inner());
+            (d.receive_data(&buf[..n], t), d.bytes_wanted())
+        };
         let mut noted = Vec::new();
         for event in &events {
             match event {
@@ -455,10 +455,6 @@ fn read_device(
                 other => noted.extend(event_json(other)),
             }
         }
-        let wanted = decoder
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .bytes_wanted();
         vmin.set(wanted);
         let mut b = batch.lock().unwrap_or_else(|e| e.into_inner());
         b.read_bytes += n;

@@ -155,10 +155,12 @@ def spawn_subscriber(port: int, count: int) -> subprocess.Popen:
                             stdout=subprocess.PIPE, text=True, env=ENV)
 
 
+@ENGINES
 def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, router,
-                                                                    procs) -> None:
+                                                                    procs, engine) -> None:
     pty = Pty()
-    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, connect=router))
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, *engine,
+                                              connect=router))
     count = 200
     subs = [spawn_subscriber(router, count) for _ in range(10)]
     try:
@@ -179,11 +181,12 @@ def test_ten_subscriber_processes_all_receive_everything_at_40_hz(tmp_path, rout
                 s.kill()
 
 
-def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs) -> None:
+@ENGINES
+def test_a_stuck_subscriber_does_not_hold_up_the_others(tmp_path, procs, engine) -> None:
     # Both subscribers connect straight to the gateway: only its own queues are in play.
     port = free_port()
     pty = Pty()
-    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, port=port))
+    start_gateway(procs, tmp_path, serve_args("--serial", pty.device, *engine, port=port))
     stuck = spawn_subscriber(port, 10**6)
     try:
         assert stuck.stdout is not None and stuck.stdout.readline().strip() == "ready"

@@ -1,17 +1,20 @@
 //! A compiled read-decode-publish loop, for bench/footprint.py's compiled floor: reads a tty,
 //! decodes with the crate's StreamDecoder and puts each frame and raw packet on the gateway's
 //! keys with the gateway's publisher settings. No health, no recording, no reconnect: the cost
-//! of the live path alone, in compiled code.
+//! of the live path alone, in compiled code. It reads on Zenoh's TX runtime as the gateway's
+//! engine does, so a put and its socket write share one wake-up.
 //!
 //!     cargo run --release --example live_floor -- TTY ENDPOINT
 
 use std::collections::HashMap;
 use std::io::{Read, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::process::ExitCode;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use ifi_client::messages::RawPacket;
 use ifi_client::{Event, Mode, StreamDecoder};
+use tokio::io::unix::AsyncFd;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig};
@@ -22,7 +25,11 @@ fn main() -> ExitCode {
         eprintln!("usage: live_floor TTY ENDPOINT");
         return ExitCode::from(2);
     };
-    let mut port = match std::fs::File::open(tty) {
+    let port = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+        .open(tty);
+    let port = match port {
         Ok(f) => f,
         Err(e) => {
             eprintln!("live_floor: {tty}: {e}");
@@ -49,56 +56,72 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let mut pubs = HashMap::new();
-    let mut decoder = StreamDecoder::new(Mode::Auto);
-    let mut buf = [0u8; 4096];
     println!("ready");
     let _ = std::io::stdout().flush();
-    loop {
-        let n = match port.read(&mut buf) {
-            Ok(0) | Err(_) => return ExitCode::SUCCESS,
-            Ok(n) => n,
+    let task = zenoh_runtime::ZRuntime::TX.spawn(async move {
+        let mut pubs = HashMap::new();
+        let mut decoder = StreamDecoder::new(Mode::Auto);
+        let mut buf = [0u8; 4096];
+        // SAFETY: the AsyncFd owns the file, so its descriptor stays open while registered.
+        let Ok(port) = (unsafe { AsyncFd::register(port) }) else {
+            return ExitCode::from(1);
         };
-        let t = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
-        for event in decoder.receive_data(&buf[..n], t) {
-            let Event::Frame(frame) = event else { continue };
-            let team = frame.team();
-            let raw = RawPacket {
-                seq: frame.seq(),
-                rx_time_ns: t,
-                frame: frame.kind().as_str().to_string(),
-                team,
-                raw: frame.raw().to_vec(),
+        loop {
+            let Ok(mut ready) = port.readable().await else {
+                return ExitCode::SUCCESS;
             };
-            let raw = ifi_client::Message::Raw(raw).to_msgpack();
-            for (key, payload) in [
-                (
-                    format!("ifi/{team}/{}", frame.kind().as_str()),
-                    frame.to_msgpack(),
-                ),
-                (format!("ifi/{team}/raw"), raw),
-            ] {
-                if !pubs.contains_key(&key) {
-                    let declared = session
-                        .declare_publisher(key.clone())
-                        .encoding("application/msgpack")
-                        .congestion_control(CongestionControl::Drop)
-                        .priority(Priority::InteractiveHigh)
-                        .cache(CacheConfig::default().max_samples(1))
-                        .publisher_detection()
-                        .wait();
-                    match declared {
-                        Ok(p) => pubs.insert(key.clone(), p),
-                        Err(e) => {
-                            eprintln!("live_floor: {key}: {e}");
-                            return ExitCode::from(1);
-                        }
-                    };
+            let n = match ready.try_io(|f| f.get_ref().read(&mut buf)) {
+                Err(_would_block) => continue,
+                Ok(Ok(0)) | Ok(Err(_)) => return ExitCode::SUCCESS,
+                Ok(Ok(n)) => n,
+            };
+            if n < buf.len() {
+                ready.clear_ready();
+            }
+            let t = SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64);
+            for event in decoder.receive_data(&buf[..n], t) {
+                let Event::Frame(frame) = event else { continue };
+                let team = frame.team();
+                let raw = RawPacket {
+                    seq: frame.seq(),
+                    rx_time_ns: t,
+                    frame: frame.kind().as_str().to_string(),
+                    team,
+                    raw: frame.raw().to_vec(),
+                };
+                let raw = ifi_client::Message::Raw(raw).to_msgpack();
+                for (key, payload) in [
+                    (
+                        format!("ifi/{team}/{}", frame.kind().as_str()),
+                        frame.to_msgpack(),
+                    ),
+                    (format!("ifi/{team}/raw"), raw),
+                ] {
+                    if !pubs.contains_key(&key) {
+                        let declared = session
+                            .declare_publisher(key.clone())
+                            .encoding("application/msgpack")
+                            .congestion_control(CongestionControl::Drop)
+                            .priority(Priority::InteractiveHigh)
+                            .cache(CacheConfig::default().max_samples(1))
+                            .publisher_detection()
+                            .wait();
+                        match declared {
+                            Ok(p) => pubs.insert(key.clone(), p),
+                            Err(e) => {
+                                eprintln!("live_floor: {key}: {e}");
+                                return ExitCode::from(1);
+                            }
+                        };
+                    }
+                    let _ = pubs[&key].put(payload).wait();
                 }
-                let _ = pubs[&key].put(payload).wait();
             }
         }
-    }
+    });
+    zenoh_runtime::ZRuntime::TX
+        .block_on(task)
+        .unwrap_or(ExitCode::from(1))
 }

@@ -29,6 +29,7 @@ use ifi_client::decode::bytes_to_hex;
 use ifi_client::messages::RawPacket;
 use ifi_client::{keys, Event, Message, Mode, StreamDecoder};
 use serde_json::{json, Value};
+use tokio::io::unix::AsyncFd;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
@@ -306,7 +307,16 @@ fn main() -> ExitCode {
             decoder.clone(),
         );
         std::thread::spawn(move || loop {
-            read_device(&opts, &zenoh, &decoder, &batch, &out);
+            let reader = zenoh_runtime::ZRuntime::TX.spawn(read_device(
+                opts.clone(),
+                zenoh.clone(),
+                decoder.clone(),
+                batch.clone(),
+                out.clone(),
+            ));
+            if let Err(e) = zenoh_runtime::ZRuntime::TX.block_on(reader) {
+                say(&out, &json!({"lost": format!("the reader failed: {e}")}));
+            }
             if open_rx.recv().is_err() {
                 return; // the gateway has gone
             }
@@ -379,38 +389,70 @@ fn send_batch(
 }
 
 /// Read, decode and publish until a read fails; every read goes to the batch for recording.
-fn read_device(
-    opts: &Options,
-    zenoh: &Zenoh,
-    decoder: &Mutex<StreamDecoder>,
-    batch: &Mutex<Batch>,
-    out: &Mutex<std::io::Stdout>,
+///
+/// This runs as a task on Zenoh's TX runtime, the thread that writes to the links: a put
+/// wakes the link's writer on this same thread, which runs once this task waits for the next
+/// read. A packet then costs one wake-up and one socket write for its frame and raw packet
+/// together, where a reader thread of its own woke Zenoh's writer for each put.
+async fn read_device(
+    opts: Arc<Options>,
+    zenoh: Arc<Zenoh>,
+    decoder: Arc<Mutex<StreamDecoder>>,
+    batch: Arc<Mutex<Batch>>,
+    out: Arc<Mutex<std::io::Stdout>>,
 ) {
-    let mut port = match std::fs::File::open(&opts.device) {
+    use std::os::unix::fs::OpenOptionsExt;
+    let out = &*out;
+    let port = match std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+        .open(&opts.device)
+    {
         Ok(f) => f,
         Err(e) => {
             say(out, &json!({"lost": e.to_string()}));
             return;
         }
     };
-    let mut buf = [0u8; 4096];
     let mut vmin = Vmin::new(&port);
+    // SAFETY: the AsyncFd owns the file, so its descriptor stays open while registered.
+    let port = match unsafe { AsyncFd::register(port) } {
+        Ok(p) => p,
+        Err(e) => {
+            say(out, &json!({"lost": e.to_string()}));
+            return;
+        }
+    };
+    let mut buf = [0u8; 4096];
     loop {
-        let n = match port.read(&mut buf) {
-            Ok(0) => {
+        let mut ready = match port.readable().await {
+            Ok(r) => r,
+            Err(e) => {
+                say(out, &json!({"lost": e.to_string()}));
+                return;
+            }
+        };
+        let n = match ready.try_io(|f| f.get_ref().read(&mut buf)) {
+            Err(_would_block) => continue,
+            Ok(Ok(0)) => {
                 say(
                     out,
                     &json!({"lost": "device returned no data (disconnected?)"}),
                 );
                 return;
             }
-            Ok(n) => n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e) => {
+            Ok(Ok(n)) => n,
+            Ok(Err(e)) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Ok(Err(e)) => {
                 say(out, &json!({"lost": e.to_string()}));
                 return;
             }
         };
+        if n < buf.len() {
+            // The read took all there was: wait for more without a read that says so.
+            ready.clear_ready();
+        }
+        drop(ready);
         let t = now_ns();
         let (events, wanted) = {
             let mut d = decoder.lock().unwrap_or_else(|e| e.into_inner());

@@ -30,6 +30,7 @@ use ifi_client::messages::RawPacket;
 use ifi_client::{keys, Event, Message, Mode, StreamDecoder};
 use serde_json::{json, Value};
 use tokio::io::unix::AsyncFd;
+use zenoh::bytes::ZBytes;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
@@ -113,21 +114,26 @@ fn say_and_exit(out: &Mutex<std::io::Stdout>, value: &Value, code: i32) -> ! {
     std::process::exit(code);
 }
 
-/// The session's side: publishers per key, the latest payload of each key for queries.
+/// The session's side: publishers per key, the latest payload of each key for queries
+/// (shared with what was put, not copied).
 struct Zenoh {
     session: Mutex<Option<zenoh::Session>>,
     pubs: Mutex<HashMap<String, AdvancedPublisher<'static>>>,
-    latest: Arc<Mutex<HashMap<String, Vec<u8>>>>,
+    latest: Arc<Mutex<HashMap<String, ZBytes>>>,
     published: AtomicU64,
 }
 
 impl Zenoh {
-    fn put(&self, key: &str, payload: Vec<u8>, live: bool) {
+    fn put(&self, key: &str, payload: impl Into<ZBytes>, live: bool) {
+        let payload = payload.into();
         let mut latest = self.latest.lock().unwrap_or_else(|e| e.into_inner());
-        if latest.len() >= MAX_KEYS && !latest.contains_key(key) {
+        if let Some(kept) = latest.get_mut(key) {
+            *kept = payload.clone();
+        } else if latest.len() >= MAX_KEYS {
             return; // more keys than a gateway has: refuse rather than grow
+        } else {
+            latest.insert(key.to_string(), payload.clone());
         }
-        latest.insert(key.to_string(), payload.clone());
         drop(latest);
         let session = self.session.lock().unwrap_or_else(|e| e.into_inner());
         let Some(session) = session.as_ref() else {

@@ -25,9 +25,9 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from gateway.publisher import SessionState, _one_line, _tune_for_telemetry
+from gateway.publisher import TUNED_KEYS, SessionState, _one_line, _tune_for_telemetry
 from gateway.sources import SerialSource, SourceState
-from ifi_client.client.session import SessionOptions
+from ifi_client.client.session import SET_KEYS, SessionOptions
 from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.recording import RESET
 from ifi_client.protocol.stream import (
@@ -128,6 +128,18 @@ def _event(e: dict[str, Any]) -> Event | None:
     return None
 
 
+def config_line(options: SessionOptions) -> str:
+    """The engine's Zenoh config, as its first line: the same config file, then each key this
+    side sets over it with the value it has here. Not the config itself: its text leaves out
+    secrets (a TLS private key), so the engine reads the file for them."""
+    config = options.to_config()
+    _tune_for_telemetry(config)
+    return json.dumps({
+        "file": os.path.abspath(options.config_file) if options.config_file else None,
+        "set": {key: config.get_json(key) for key in (*SET_KEYS, *TUNED_KEYS)},
+    })
+
+
 class Engine:
     """The engine process, as the gateway's publisher: ``put`` hands it health and the map
     to publish; ``name``, ``published``, ``state`` and ``error`` are what health reports."""
@@ -135,9 +147,7 @@ class Engine:
     def __init__(self, binary: str, options: SessionOptions, source: SerialSource, prefix: str,
                  name: str, mode: str, confirm: bool, battery_scale: float,
                  stop: threading.Event, record: bool = False) -> None:
-        config = options.to_config()
-        _tune_for_telemetry(config)
-        self._config_line = json.dumps(json.loads(str(config)))
+        self._config_line = config_line(options)
         self._argv = [binary, "--device", source.url, "--prefix", prefix, "--name", name,
                       "--source", mode, "--battery-scale", repr(battery_scale)]
         if confirm:

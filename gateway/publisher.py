@@ -46,6 +46,7 @@ _WAIT_KEY = "transport/link/tx/queue/congestion_control/drop/wait_before_drop"
 # full socket need more than Zenoh's default 2 batches of queue at the frames' priority.
 QUEUE_BATCHES = 16
 _QUEUE_KEY = "transport/link/tx/queue/size/interactive_high"
+TUNED_KEYS = (_WAIT_KEY, _QUEUE_KEY)  # what _tune_for_telemetry may set
 
 
 def _tune_for_telemetry(config: zenoh.Config) -> None:

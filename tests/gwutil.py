@@ -7,6 +7,7 @@ picked free at run time. Every wait is bounded.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -24,6 +25,27 @@ from ifi_client import Client
 from ifi_client.protocol.messages import Frame, RawPacket
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+CRATE = Path(__file__).resolve().parent.parent / "clients" / "rust"
+
+
+def build_engine(into: Path, *features: str) -> Path:
+    """A debug ``ifi-gateway-live`` built with ``features`` (none: TCP only, as by default),
+    copied to ``into``. A build with features is followed by the default one again, so the
+    binary the other tests find stays the default build."""
+    cargo = shutil.which("cargo")
+    assert cargo, "cargo is needed (install Rust with rustup)"
+    target = Path(os.environ.get("CARGO_TARGET_DIR", CRATE / "target"))
+    build = [cargo, "build", "--quiet", "--bin", "ifi-gateway-live"]
+    runs = [[*build, "--features", ",".join(features)], build] if features else [build]
+    copy = into / ("ifi-gateway-live" + "".join(f"-{f}" for f in features))
+    for i, argv in enumerate(runs):
+        p = subprocess.run(argv, cwd=CRATE, capture_output=True, text=True, timeout=1800)
+        assert p.returncode == 0, p.stderr[-3000:]
+        if i == 0:
+            shutil.copy2(target / "debug" / "ifi-gateway-live", copy)
+    return copy
 
 
 def free_port() -> int:
@@ -107,11 +129,12 @@ class Pty:
 class GatewayProc:
     """``ifi-gateway serve`` as a subprocess; stderr goes to a log file the test can read."""
 
-    def __init__(self, args: list[str], log: Path) -> None:
+    def __init__(self, args: list[str], log: Path, env: dict[str, str] | None = None) -> None:
         self.log = log
         self._fh = open(log, "wb")
         self.proc = subprocess.Popen([sys.executable, "-m", "gateway", "serve", *args],
-                                     stdout=self._fh, stderr=subprocess.STDOUT, env=ENV)
+                                     stdout=self._fh, stderr=subprocess.STDOUT,
+                                     env=env or ENV)
 
     def text(self) -> str:
         return self.log.read_text(errors="replace")

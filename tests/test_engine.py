@@ -19,6 +19,7 @@ from gwutil import (
     GatewayProc,
     Pty,
     assert_one_line,
+    build_engine,
     client,
     ep,
     free_port,
@@ -29,7 +30,7 @@ from gwutil import (
     wait_for,
 )
 
-from gateway.live import Engine, EngineDecoder, _event
+from gateway.live import Engine, EngineDecoder, _event, config_line
 from ifi_client.client.session import SessionOptions
 from ifi_client.protocol.layout import SourceMode
 from ifi_client.protocol.messages import MSGPACK_ENCODING, StatusFrame
@@ -130,6 +131,31 @@ def test_what_the_engine_cannot_serve_is_a_one_line_error(tmp_path) -> None:
         assert_one_line(run_serve("--serial", pty.device, *COMPILED, "--no-multicast",
                                   "--log-level", "warning", "--listen", ep(port)),
                         "Zenoh session")
+    # A build without TLS (the default) says which build the config needs, where Zenoh would
+    # only say the protocol is not supported.
+    tcp_only = {**ENV, "IFI_GATEWAY_LIVE": str(build_engine(tmp_path))}
+    assert_one_line(run_serve("--serial", pty.device, *COMPILED, "--no-multicast",
+                              "--log-level", "warning", "--listen",
+                              f"tls/127.0.0.1:{free_port()}", env=tcp_only),
+                    "built without TLS", "--features tls,usrpwd")
+
+
+def test_the_engine_reads_the_config_file_itself_for_what_its_text_leaves_out(
+        tmp_path) -> None:
+    """Zenoh's text of a config leaves out secrets (a TLS private key), so the engine is
+    given the file and the keys the gateway sets over it, with the gateway's values."""
+    conf = tmp_path / "z.json5"
+    conf.write_text('{ mode: "router", transport: { link: { tls: { '
+                    'listen_private_key_base64: "c2VjcmV0" } } } }')
+    line = json.loads(config_line(SessionOptions(config_file=str(conf),
+                                                 listen=["tcp/127.0.0.1:7447"],
+                                                 multicast=False, timestamping=True)))
+    assert line["file"] == str(conf.resolve())
+    assert json.loads(line["set"]["listen/endpoints"]) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(line["set"]["mode"]) == "router"  # the file's, kept
+    assert json.loads(line["set"]["scouting/multicast/enabled"]) is False
+    assert json.loads(line["set"]["transport/shared_memory/enabled"]) is False
+    assert "c2VjcmV0" not in json.dumps(line)  # the secret stays in the file
 
 
 # -- what the engine says, checked as input (no processes) ------------------------------------

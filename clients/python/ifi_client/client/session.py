@@ -66,6 +66,10 @@ def _check_port(flag: str, endpoint: str) -> None:
 # off.
 SHM_KEY = "transport/shared_memory/enabled"
 
+#: Every key ``SessionOptions.to_config`` may set over the config file's.
+SET_KEYS = ("mode", "connect/endpoints", "listen/endpoints", "scouting/multicast/enabled",
+            "timestamping/enabled", SHM_KEY)
+
 
 @dataclass
 class SessionOptions:

@@ -4,7 +4,9 @@
 //! so clients pinning the gateway see one session. The Python gateway opens and configures
 //! the port, composes health and writes recordings; the two speak in lines:
 //!
-//! - stdin: the Zenoh config as one line of JSON, then commands: `put <key> <hex>` (publish
+//! - stdin: the Zenoh config as one line of JSON, `{"file": PATH|null, "set": {KEY: JSON}}`
+//!   (the gateway's config file, then each key the gateway sets over it), then commands:
+//!   `put <key> <hex>` (publish
 //!   and keep for queries: health, map), `open` (open the device again after a reconnect).
 //! - The device: read with the tty's VMIN following the decoder's `bytes_wanted`.
 //! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`,
@@ -278,7 +280,7 @@ fn main() -> ExitCode {
     if stdin.read_line(&mut line).is_err() {
         return ExitCode::from(2);
     }
-    let config = match zenoh::Config::from_json5(line.trim()) {
+    let config = match read_config(line.trim()) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("ifi-gateway-live: error: the Zenoh config: {e}");
@@ -287,6 +289,14 @@ fn main() -> ExitCode {
     };
     let opts = Arc::new(opts);
     let out = Arc::new(Mutex::new(std::io::stdout()));
+    if let Some(feature) = missing_feature(&config) {
+        let why = format!(
+            "this ifi-gateway-live was built without {feature}, which the Zenoh config uses: \
+             build it with `cargo build --release --bin ifi-gateway-live --features tls,usrpwd` \
+             in clients/rust"
+        );
+        say_and_exit(&out, &json!({ "fatal": why }), 1);
+    }
     let zenoh = Arc::new(Zenoh {
         session: Mutex::new(None),
         pubs: Mutex::new(HashMap::new()),
@@ -356,6 +366,55 @@ fn main() -> ExitCode {
     // The gateway is stopping: what was read since the last batch goes to its recording.
     send_batch(&zenoh, &batch, &decoder, &out);
     ExitCode::SUCCESS
+}
+
+/// The gateway's first line: its config file (or Zenoh's defaults), then each key it set.
+fn read_config(line: &str) -> Result<zenoh::Config, String> {
+    let v: Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    let mut config = match v.get("file") {
+        Some(Value::String(path)) => {
+            zenoh::Config::from_file(path).map_err(|e| format!("{path}: {e}"))?
+        }
+        Some(Value::Null) | None => zenoh::Config::default(),
+        Some(_) => return Err("\"file\" must be a path or null".into()),
+    };
+    let set = match v.get("set") {
+        Some(Value::Object(set)) => set.clone(),
+        None => Default::default(),
+        Some(_) => return Err("\"set\" must be an object".into()),
+    };
+    for (key, value) in set {
+        let Value::String(value) = value else {
+            return Err(format!("{key}: the value must be JSON text"));
+        };
+        config
+            .insert_json5(&key, &value)
+            .map_err(|e| format!("{key}: {e}"))?;
+    }
+    Ok(config)
+}
+
+/// A transport or authentication the config uses that this build leaves out (TCP only by
+/// default), where Zenoh itself would only say the protocol is not supported.
+fn missing_feature(config: &zenoh::Config) -> Option<&'static str> {
+    let endpoints = ["listen/endpoints", "connect/endpoints"]
+        .map(|key| config.get_json(key).unwrap_or_default())
+        .concat();
+    if !cfg!(feature = "tls") && endpoints.contains("\"tls/") {
+        return Some("TLS");
+    }
+    let usrpwd: Value = config
+        .get_json("transport/auth/usrpwd")
+        .ok()
+        .and_then(|text| serde_json::from_str(&text).ok())
+        .unwrap_or_default();
+    let asks = usrpwd
+        .as_object()
+        .is_some_and(|fields| fields.values().any(|v| !v.is_null()));
+    if !cfg!(feature = "usrpwd") && asks {
+        return Some("user/password authentication");
+    }
+    None
 }
 
 /// The reads and events since the last batch, and the decoder's counters; nothing when

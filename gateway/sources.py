@@ -33,6 +33,7 @@ from ifi_client.protocol.recording import (
     RESET,
     CaptureError,
     Chunk,
+    Damage,
     Reset,
     capture_files,
     read_chunks,
@@ -299,14 +300,24 @@ class ReplaySource(Source):
         self._n = 0
 
     def _iter(self) -> Iterator[tuple[int | None, Chunk]]:
-        """(recorded time, or None for a raw capture, and the data or RESET)."""
+        """(recorded time, or None for a raw capture, and the data or RESET). A damaged
+        stretch of the recording is logged where the reader finds it, on the first pass."""
+        damage: list[Damage] = []
+        told = 0
+        first = True
         while True:
-            for t, data in read_chunks(self.path):
+            for t, data in read_chunks(self.path, damage if first else None):
+                for d in damage[told:]:
+                    log.warning("%s", d)
+                told = len(damage)
                 if t == 0 and not isinstance(data, Reset):
                     for i in range(0, len(data), PACKET_SIZE):
                         yield None, data[i:i + PACKET_SIZE]
                 else:
                     yield t, data
+            for d in damage[told:]:  # a torn tail is found after the last record
+                log.warning("%s", d)
+            told, first = len(damage), False
             if not self.loop:
                 return
             yield None, RESET  # between loops, as after a reconnect

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import random
 import subprocess
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from ifi_client.protocol.recording import RecordingWriter
+from gateway.sources import ReplaySource
+from ifi_client.protocol.recording import RecordingWriter, Reset
 from ifi_client.protocol.simulator import Simulator
 
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
@@ -151,6 +153,30 @@ def test_a_damaged_record_is_reported_skipped_and_the_rest_decoded(tmp_path: Pat
         assert len(raws) >= 400 - 3  # the ~350 after the damage are not lost
         assert raws[:49] == sent[:49] and raws[-340:] == sent[-340:]
         assert "Traceback" not in err
+
+
+def test_a_replay_logs_a_damaged_record_once_and_goes_on(tmp_path: Path, caplog) -> None:
+    rec, sent = _recording(tmp_path)
+    data = bytearray(rec.read_bytes())
+    offset = 8 + 50 * RECORD_SIZE
+    data[offset + 8:offset + 10] = b"\x60\xea"  # a damaged length
+    rec.write_bytes(bytes(data))
+    source = ReplaySource(str(rec), speed=0, loop=True)
+    caplog.set_level(logging.WARNING, logger="ifi-gateway")
+    chunks: list[bytes] = []
+    resets = 0
+    for _ in range(2000):  # two passes and a little
+        _, chunk = source.read()
+        if isinstance(chunk, Reset):
+            resets += 1
+            if resets == 2:
+                break
+        else:
+            chunks.append(chunk)
+    warned = [r.getMessage() for r in caplog.records if "damaged record" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].startswith(f"{rec}: damaged record at byte ")
+    one_pass = chunks[:len(chunks) // 2]
+    assert one_pass[:49] == sent[:49] and one_pass[-340:] == sent[-340:]
 
 
 def test_an_intact_recording_and_a_torn_tail_exit_0(tmp_path: Path) -> None:

@@ -5,9 +5,9 @@ each packet and publishes it, and owns the gateway's only Zenoh session: frames,
 health, the team map, the liveliness token and the queryable all come from one session, so a
 client that pins the gateway accepts all of them. This side opens and configures the port
 (the same checks, low-latency request and errors as the Python engine), keeps the port open
-so no other program takes it, composes health once a second from the engine's counters,
-writes the recording from the reads it reports, logs its decoder's events, reopens the port
-after an unplug, and restarts the engine if it dies.
+so no other program takes it, composes health from the engine's counters as each of its
+batches arrives (once a second), writes the recording from the reads it reports, logs its
+decoder's events, reopens the port after an unplug, and restarts the engine if it dies.
 
 The engine reports in lines of JSON (see the binary's docs); what it reports is checked like
 any input: a line that is not what it should be is logged and skipped.
@@ -46,6 +46,7 @@ ENGINE = "ifi-gateway-live"
 ENGINE_ENV = "IFI_GATEWAY_LIVE"  # a path to the binary, before PATH and the build folders
 START_WAIT_S = 10.0  # for the engine's first word on its session
 RESTART_MAX_S = 5.0
+HEALTH_GAP_S = 0.9  # health once a second from batches that come once or twice a second
 _BUILT = Path(__file__).resolve().parent.parent / "clients" / "rust" / "target"
 
 
@@ -312,8 +313,10 @@ class Engine:
         if isinstance(published, int) and published >= 0:
             self.published = published
         items = [e for e in map(_event, events) if e is not None]
-        if gw is not None and items:
-            gw._handle(items)
+        if gw is not None:
+            if items:
+                gw._handle(items)
+            gw.publish_health(min_gap_s=HEALTH_GAP_S)
 
     def _reopen(self, reason: str) -> None:
         """The engine lost the device: reopen it here (backoff, logs, the port's checks),

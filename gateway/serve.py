@@ -189,6 +189,7 @@ class Gateway:
         self._ended = False
         self.recording_error = ""
         self.mode_changed_ns = 0
+        self._health_at = float("-inf")  # when health last went out (monotonic)
 
     # -- the reader thread ---------------------------------------------------------------------
 
@@ -336,13 +337,21 @@ class Gateway:
             phase_undecided=self.decoder.phase_undecided,
         )
 
+    def publish_health(self, min_gap_s: float = 0.0) -> None:
+        """Publish health now, unless it went out less than ``min_gap_s`` ago."""
+        now = time.monotonic()
+        if now - self._health_at < min_gap_s:
+            return
+        self._health_at = now
+        try:
+            self.publisher.put(keys.health_key(self.prefix, self.publisher.name),
+                               self.health().to_msgpack(), live=False)
+        except Exception:
+            log.exception("unexpected error publishing health; continuing")
+
     def run_health(self) -> None:
-        key = keys.health_key(self.prefix, self.publisher.name)
         while True:
-            try:
-                self.publisher.put(key, self.health().to_msgpack(), live=False)
-            except Exception:
-                log.exception("unexpected error publishing health; continuing")
+            self.publish_health()
             if self.stop.wait(1.0):
                 return
 
@@ -434,10 +443,10 @@ def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
     _stop_on_signals(stop)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode, compiled "
              "engine)", name, source.name, args.prefix, options.effective_mode)
-    health = threading.Thread(target=gw.run_health, name="health", daemon=True)
-    health.start()
+    # Health goes out as each of the engine's batches arrives (once a second, idle too):
+    # one wake-up a second here for both, where a timer of its own made it three.
+    gw.publish_health()
     _until_stopped(stop)
-    health.join(timeout=1.5)
     engine.close()
     gw.close_recording()
     source.close()

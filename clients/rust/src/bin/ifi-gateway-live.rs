@@ -11,9 +11,10 @@
 //! - The device: read with the tty's VMIN following the decoder's `bytes_wanted`.
 //! - stdout: one JSON object a line: `{"zenoh": "open"|"connecting", "error": ...}`,
 //!   `{"fatal": reason}` for a session that can never open, `{"lost": reason}` when a read
-//!   fails, and twice a second a batch: how many bytes were read, the reads themselves with
-//!   `--reads` (for recording), the decoder's events (for the log) and its counters (for
-//!   health).
+//!   fails, and once a second a batch (twice with `--reads`, as the recording is flushed with
+//!   each): how many bytes were read, the reads themselves with `--reads` (for recording), the
+//!   decoder's events (for the log) and its counters (for health, which the gateway composes
+//!   as a batch arrives: one wake-up a second for both).
 //!
 //! ```text
 //! ifi-gateway-live --device PATH --prefix P --name N [--source auto|rc|oi] [--confirm]
@@ -40,7 +41,9 @@ use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
 const USAGE: &str = "usage: ifi-gateway-live --device PATH --prefix P --name N \
 [--source auto|rc|oi] [--confirm] [--battery-scale VOLTS] [--first-seq N] [--reads] \
 < CONFIG-AND-COMMANDS";
-const BATCH_EVERY: Duration = Duration::from_millis(500);
+const BATCH_EVERY: Duration = Duration::from_secs(1);
+/// A recording is flushed with each batch: as often as the Python engine flushes it.
+const BATCH_EVERY_RECORDING: Duration = Duration::from_millis(500);
 /// Keys a gateway publishes: 5 a team, health, map; bounded by the 4096 teams.
 const MAX_KEYS: usize = 4096 * 6 + 8;
 
@@ -342,8 +345,13 @@ fn main() -> ExitCode {
     {
         let (zenoh, out, batch, decoder) =
             (zenoh.clone(), out.clone(), batch.clone(), decoder.clone());
+        let every = if opts.reads {
+            BATCH_EVERY_RECORDING
+        } else {
+            BATCH_EVERY
+        };
         std::thread::spawn(move || loop {
-            std::thread::sleep(BATCH_EVERY);
+            std::thread::sleep(every);
             send_batch(&zenoh, &batch, &decoder, &out);
         });
     }
@@ -417,8 +425,8 @@ fn missing_feature(config: &zenoh::Config) -> Option<&'static str> {
     None
 }
 
-/// The reads and events since the last batch, and the decoder's counters; nothing when
-/// nothing was read, so an idle line costs the gateway no wake-ups.
+/// The reads and events since the last batch, and the decoder's counters; sent when nothing
+/// was read too, as it is the gateway's clock for health.
 fn send_batch(
     zenoh: &Zenoh,
     batch: &Mutex<Batch>,
@@ -426,9 +434,6 @@ fn send_batch(
     out: &Mutex<std::io::Stdout>,
 ) {
     let taken = std::mem::take(&mut *batch.lock().unwrap_or_else(|e| e.into_inner()));
-    if taken.read_bytes == 0 {
-        return;
-    }
     let d = decoder.lock().unwrap_or_else(|e| e.into_inner());
     let s = &d.stats;
     let stats = json!({

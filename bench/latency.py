@@ -6,7 +6,9 @@ Both are measured at 40 Hz over --packets packets (default 400) with CLOCK_MONOT
 all processes on one Linux machine share. Printed: median and p99 of each, and their ratio.
 Also the floor of the gateway's own path: a bare loop that selects on a pty, reads and puts
 each read (as large as a frame) to a plain subscriber, no decoding on either side; the pty
-hop and a publisher woken from idle are what it adds to raw Zenoh. Aim: gateway median within
+hop and a publisher woken from idle are what it adds to raw Zenoh. And the gateway to a plain
+Python subscriber whose callback does what the raw baseline's does (keeps the payload): the
+gateway's own path, without the client's check and typed message. Aim: gateway median within
 1.3x of raw Zenoh, p99 under 3 ms.
 
 ``--rust`` also times the path to the Rust client's typed callback (examples/latency_sub.rs);
@@ -75,6 +77,30 @@ def role_sub_gateway(port: int, count: int) -> None:
         deadline = time.monotonic() + count / 10 + 30
         while len(times) < count and time.monotonic() < deadline:
             time.sleep(0.05)
+    print(json.dumps(times), flush=True)
+
+
+def role_sub_plain(port: int, count: int) -> None:
+    """A plain Zenoh subscriber on the gateway's frame keys: its callback stamps the time and
+    keeps the payload, as the raw baseline's does; no check, no typed message (seq is read
+    from the payloads afterwards)."""
+    import msgpack
+    import zenoh
+
+    got: list[tuple[int, bytes]] = []
+
+    def on_sample(s) -> None:
+        t = now_ns()
+        if not str(s.key_expr).endswith("/raw"):
+            got.append((t, s.payload.to_bytes()))
+
+    with zenoh.open(zconfig("client", connect=f"tcp/127.0.0.1:{port}")) as z:
+        z.declare_subscriber("ifi/*/*", on_sample)
+        print("ready", flush=True)
+        deadline = time.monotonic() + count / 10 + 30
+        while len(got) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+    times = {msgpack.unpackb(p)["seq"]: t for t, p in got}
     print(json.dumps(times), flush=True)
 
 
@@ -256,6 +282,14 @@ def measure_gateway(count: int, rate: float, compiled: bool = False,
     return lat, after_read
 
 
+def measure_plain(count: int, rate: float, engine: bool = False) -> list[int]:
+    """Through the gateway to a plain Zenoh subscriber (role_sub_plain)."""
+    sent, got = through_gateway(
+        lambda port, n: [sys.executable, __file__, "sub-plain", str(port), str(n)], count,
+        rate, now_ns, engine=engine)
+    return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
+
+
 def measure_raw(count: int, rate: float, size: int) -> list[int]:
     port = free_port()
     pub = spawn("pub-raw", str(port), str(count), str(rate), str(size), stdin=True)
@@ -296,9 +330,12 @@ def measure_pty_floor(count: int, rate: float, size: int) -> list[int]:
 
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "pub-raw", "pub-pty"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "sub-plain", "pub-raw",
+                                             "pub-pty"):
         role, *rest = sys.argv[1:]
-        if role == "pub-pty":
+        if role == "sub-plain":
+            role_sub_plain(int(rest[0]), int(rest[1]))
+        elif role == "pub-pty":
             role_pub_pty(rest[0], int(rest[1]), int(rest[2]))
         elif role == "sub-gateway":
             role_sub_gateway(int(rest[0]), int(rest[1]))
@@ -344,11 +381,19 @@ def main() -> None:
           f"(the rest is the serial device's wake-up)")
     print(f"ratio gateway/raw: median {gm / rm:.2f}x  p99 {gp / rp:.2f}x")
     print(f"ratio gateway/pty loop: median {gm / fm:.2f}x  p99 {gp / fp:.2f}x")
+    pm, pp = summary(measure_plain(args.packets, args.rate))
+    print(f"gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
+          f"baseline's does; no check, no typed message): median {pm:6.3f} ms  p99 {pp:6.3f} "
+          f"ms; ratio to raw Zenoh: median {pm / rm:.2f}x  p99 {pp / rp:.2f}x")
     if args.rust:
         um, up = summary(measure_rust(args.packets, args.rate))
         print(f"gateway to the Rust client's typed callback: median {um:6.3f} ms  p99 {up:6.3f} "
               f"ms; ratio to raw Zenoh: median {um / rm:.2f}x  p99 {up / rp:.2f}x")
     if args.compiled:
+        qm, qp = summary(measure_plain(args.packets, args.rate, engine=True))
+        print(f"gateway --engine compiled to a plain Python subscriber: median {qm:6.3f} ms  "
+              f"p99 {qp:6.3f} ms; ratio to raw Zenoh: median {qm / rm:.2f}x  p99 "
+              f"{qp / rp:.2f}x")
         em, ep99 = summary(measure_gateway(args.packets, args.rate, engine=True)[0])
         print(f"gateway --engine compiled to the Python client's typed callback: median "
               f"{em:6.3f} ms  p99 {ep99:6.3f} ms; ratio to raw Zenoh: median {em / rm:.2f}x  "

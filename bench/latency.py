@@ -16,7 +16,12 @@ gateway's own path, without the client's check and typed message. Aim: gateway m
 read-decode-put loop (examples/live_floor.rs: the Rust crate's decoder and the gateway's
 publisher settings, nothing else) in its place, to each client.
 
-    python bench/latency.py [--packets N] [--rate HZ] [--rust] [--compiled]
+Each of ``--runs`` runs (default 3) measures every path once, raw Zenoh first; printed are the
+medians over runs with their range, and each path's ratio to raw Zenoh: of the medians over
+runs (the baseline itself swings from run to run here), with the range of the run-by-run
+ratios.
+
+    python bench/latency.py [--packets N] [--rate HZ] [--runs N] [--rust] [--compiled]
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import subprocess
 import sys
 import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sized
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +68,14 @@ def zconfig(mode: str, connect: str | None = None, listen: str | None = None):
 
 # -- roles run as subprocesses -----------------------------------------------------------------
 
+def receive(got: Sized, count: int) -> None:
+    """Say ready, then wait (bounded) until the callback has collected ``count``."""
+    print("ready", flush=True)
+    deadline = time.monotonic() + count / 10 + 30
+    while len(got) < count and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 def role_sub_gateway(port: int, count: int) -> None:
     from ifi_client import Client
 
@@ -73,10 +86,7 @@ def role_sub_gateway(port: int, count: int) -> None:
 
     with Client(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast=False) as c:
         c.subscribe("*", callback=on_msg, history=False)
-        print("ready", flush=True)
-        deadline = time.monotonic() + count / 10 + 30
-        while len(times) < count and time.monotonic() < deadline:
-            time.sleep(0.05)
+        receive(times, count)
     print(json.dumps(times), flush=True)
 
 
@@ -96,10 +106,7 @@ def role_sub_plain(port: int, count: int) -> None:
 
     with zenoh.open(zconfig("client", connect=f"tcp/127.0.0.1:{port}")) as z:
         z.declare_subscriber("ifi/*/*", on_sample)
-        print("ready", flush=True)
-        deadline = time.monotonic() + count / 10 + 30
-        while len(got) < count and time.monotonic() < deadline:
-            time.sleep(0.05)
+        receive(got, count)
     times = {msgpack.unpackb(p)["seq"]: t for t, p in got}
     print(json.dumps(times), flush=True)
 
@@ -115,10 +122,7 @@ def role_sub_raw(port: int, count: int) -> None:
 
     with zenoh.open(zconfig("client", connect=f"tcp/127.0.0.1:{port}")) as z:
         z.declare_subscriber("bench/raw", on_sample)
-        print("ready", flush=True)
-        deadline = time.monotonic() + count / 10 + 30
-        while len(times) < count and time.monotonic() < deadline:
-            time.sleep(0.05)
+        receive(times, count)
     print(json.dumps(times), flush=True)
 
 
@@ -347,6 +351,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=400)
     ap.add_argument("--rate", type=float, default=40.0)
+    ap.add_argument("--runs", type=int, default=3,
+                    help="runs of every path, each with its own raw-Zenoh baseline (default 3)")
     ap.add_argument("--rust", action="store_true",
                     help="also through the gateway to the Rust client (builds it with cargo)")
     ap.add_argument("--compiled", action="store_true",
@@ -362,57 +368,78 @@ def main() -> None:
 
     frame = decode_packet(Simulator().packet(0))
     assert frame is not None
-    msg_size = len(frame.to_msgpack())
+    size = len(frame.to_msgpack())
+    n, rate = args.packets, args.rate
+    after_read: list[float] = []  # the gateway's read returning -> the callback, per run
 
-    gw_lat, after_read = measure_gateway(args.packets, args.rate)
-    raw_lat = measure_raw(args.packets, args.rate, msg_size)
-    floor_lat = measure_pty_floor(args.packets, args.rate, msg_size)
-    gm, gp = summary(gw_lat)
-    rm, rp = summary(raw_lat)
-    fm, fp = summary(floor_lat)
-    print(f"{args.packets} packets at {args.rate:.0f} Hz, message {msg_size} bytes")
-    print(f"raw Zenoh      : median {rm:6.3f} ms  p99 {rp:6.3f} ms  ({len(raw_lat)} samples)")
-    print(f"pty read-and-put loop (the path's floor): median {fm:6.3f} ms  p99 {fp:6.3f} ms  "
-          f"({len(floor_lat)} samples), {fm / rm:.2f}x raw Zenoh")
-    print(f"gateway (pty->callback): median {gm:6.3f} ms  p99 {gp:6.3f} ms  ({len(gw_lat)} "
-          f"samples)")
-    am, ap99 = summary(after_read)
-    print(f"  of which read returned -> callback: median {am:6.3f} ms  p99 {ap99:6.3f} ms "
-          f"(the rest is the serial device's wake-up)")
-    print(f"ratio gateway/raw: median {gm / rm:.2f}x  p99 {gp / rp:.2f}x")
-    print(f"ratio gateway/pty loop: median {gm / fm:.2f}x  p99 {gp / fp:.2f}x")
-    pm, pp = summary(measure_plain(args.packets, args.rate))
-    print(f"gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
-          f"baseline's does; no check, no typed message): median {pm:6.3f} ms  p99 {pp:6.3f} "
-          f"ms; ratio to raw Zenoh: median {pm / rm:.2f}x  p99 {pp / rp:.2f}x")
+    def gateway() -> list[int]:
+        lat, after = measure_gateway(n, rate)
+        after_read.append(summary(after)[0])
+        return lat
+
+    paths: list[tuple[str, Callable[[], list[int]]]] = [
+        (RAW, lambda: measure_raw(n, rate, size)),
+        ("pty read-and-put loop (the path's floor)", lambda: measure_pty_floor(n, rate, size)),
+        ("gateway to the Python client's typed callback", gateway),
+        ("gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
+         "baseline's does: no check, no typed message)", lambda: measure_plain(n, rate)),
+    ]
     if args.rust:
-        um, up = summary(measure_rust(args.packets, args.rate))
-        print(f"gateway to the Rust client's typed callback: median {um:6.3f} ms  p99 {up:6.3f} "
-              f"ms; ratio to raw Zenoh: median {um / rm:.2f}x  p99 {up / rp:.2f}x")
+        paths.append(("gateway to the Rust client's typed callback",
+                      lambda: measure_rust(n, rate)))
     if args.compiled:
-        qm, qp = summary(measure_plain(args.packets, args.rate, engine=True))
-        print(f"gateway --engine compiled to a plain Python subscriber: median {qm:6.3f} ms  "
-              f"p99 {qp:6.3f} ms; ratio to raw Zenoh: median {qm / rm:.2f}x  p99 "
-              f"{qp / rp:.2f}x")
-        em, ep99 = summary(measure_gateway(args.packets, args.rate, engine=True)[0])
-        print(f"gateway --engine compiled to the Python client's typed callback: median "
-              f"{em:6.3f} ms  p99 {ep99:6.3f} ms; ratio to raw Zenoh: median {em / rm:.2f}x  "
-              f"p99 {ep99 / rp:.2f}x")
+        paths += [
+            ("gateway --engine compiled to the Python client's typed callback",
+             lambda: measure_gateway(n, rate, engine=True)[0]),
+            ("gateway --engine compiled to a plain Python subscriber",
+             lambda: measure_plain(n, rate, engine=True)),
+        ]
         if args.rust:
-            xm, xp = summary(measure_rust(args.packets, args.rate, engine=True))
-            print(f"gateway --engine compiled to the Rust client's typed callback: median "
-                  f"{xm:6.3f} ms  p99 {xp:6.3f} ms; ratio to raw Zenoh: median {xm / rm:.2f}x  "
-                  f"p99 {xp / rp:.2f}x")
-        cm, cp = summary(measure_gateway(args.packets, args.rate, compiled=True)[0])
-        print(f"compiled loop to the Python client's typed callback: median {cm:6.3f} ms  p99 "
-              f"{cp:6.3f} ms; ratio to raw Zenoh: median {cm / rm:.2f}x  p99 {cp / rp:.2f}x")
+            paths.append(("gateway --engine compiled to the Rust client's typed callback",
+                          lambda: measure_rust(n, rate, engine=True)))
+        paths.append(("compiled loop to the Python client's typed callback",
+                      lambda: measure_gateway(n, rate, compiled=True)[0]))
         if args.rust:
-            km, kp = summary(measure_rust(args.packets, args.rate, compiled=True))
-            print(f"compiled loop to the Rust client's typed callback: median {km:6.3f} ms  p99 "
-                  f"{kp:6.3f} ms; ratio to raw Zenoh: median {km / rm:.2f}x  p99 {kp / rp:.2f}x")
-    lost = args.packets - len(gw_lat)
-    if lost:
-        print(f"note: {lost} gateway messages not received")
+            paths.append(("compiled loop to the Rust client's typed callback",
+                          lambda: measure_rust(n, rate, compiled=True)))
+    medians: dict[str, list[float]] = {name: [] for name, _ in paths}
+    p99s: dict[str, list[float]] = {name: [] for name, _ in paths}
+    lost: dict[str, int] = {}
+    for _ in range(args.runs):  # each run measures every path once, the baseline first
+        for name, measure in paths:
+            lat = measure()
+            if len(lat) < n:
+                lost[name] = lost.get(name, 0) + n - len(lat)
+            m, p = summary(lat)
+            medians[name].append(m)
+            p99s[name].append(p)
+    print(f"{n} packets at {rate:.0f} Hz, message {size} bytes, {args.runs} run(s); each "
+          f"figure is the median over runs (range)")
+    for name, _ in paths:
+        ms, ps = medians[name], p99s[name]
+        print(f"{name}:\n    median {spread(ms)} ms  p99 {spread(ps)} ms", end="")
+        if name != RAW:
+            ratio = statistics.median(ms) / statistics.median(medians[RAW])
+            per_run = [m / r for m, r in zip(ms, medians[RAW], strict=True)]
+            print(f"\n    ratio to raw Zenoh {ratio:.2f}x (medians over runs; run by run "
+                  f"{min(per_run):.2f}-{max(per_run):.2f}x)", end="")
+        print()
+        if name.startswith("gateway to the Python client"):
+            print(f"    of which the gateway's read returning -> the callback: median "
+                  f"{spread(after_read)} ms (the rest is the serial device's wake-up)")
+    for name, count in lost.items():
+        print(f"note: {count} messages not received on: {name}")
+
+
+RAW = "raw Zenoh between two processes (the baseline)"
+
+
+def spread(values: list[float]) -> str:
+    """The median of ``values`` and, for more than one, their range."""
+    m = statistics.median(values)
+    if len(values) == 1:
+        return f"{m:.3f}"
+    return f"{m:.3f} ({min(values):.3f}-{max(values):.3f})"
 
 
 if __name__ == "__main__":

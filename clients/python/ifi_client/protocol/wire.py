@@ -287,19 +287,17 @@ def _flat(node: Any) -> list[Any]:
 # -- compiling: pieces -> one function ----------------------------------------------------------
 
 class _Tables(dict):  # type: ignore[type-arg]
-    """A table filled on first use: entries made as they are asked for, at most ``limit``
-    kept (``LIMIT`` for one too large to fill ahead)."""
+    """A table too large to fill ahead: entries made on first use, at most ``LIMIT`` kept."""
 
     LIMIT = 4096
 
-    def __init__(self, make: Callable[[int], bytes], limit: int = LIMIT) -> None:
+    def __init__(self, make: Callable[[int], bytes]) -> None:
         super().__init__()
         self.make = make
-        self.limit = limit
 
     def __missing__(self, index: int) -> bytes:
         value = self.make(index)
-        if len(self) >= self.limit:
+        if len(self) >= self.LIMIT:
             self.clear()
         self[index] = value
         return value
@@ -308,10 +306,7 @@ class _Tables(dict):  # type: ignore[type-arg]
 TABLE_MAX = 1 << 16  # larger lookups are filled on first use
 
 
-def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Encoder:
-    """One function for the pieces. Its tables are filled ahead, or with ``lazy`` as values
-    turn up: a file's packets use few of a field's values, and filling every table ahead
-    took an encoder 10-18 ms to build, which a command decoding a file pays per encoder."""
+def _compile(pieces: list[Any], suffix: bytes = b"") -> Encoder:
     # Fold every constant into the lookup or dynamic piece that follows it.
     parts: list[Any] = []
     pending = b""
@@ -346,12 +341,8 @@ def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Enco
             env[f"C{n}"] = p
             items.append(f"C{n}")
         elif isinstance(p, _Look):
-            if p.size > TABLE_MAX:
-                env[f"T{n}"] = _Tables(p.value)
-            elif lazy:
-                env[f"T{n}"] = _Tables(p.value, limit=p.size)
-            else:
-                env[f"T{n}"] = tuple(p.value(i) for i in range(p.size))
+            env[f"T{n}"] = (tuple(p.value(i) for i in range(p.size)) if p.size <= TABLE_MAX
+                            else _Tables(p.value))
             items.append(f"T{n}[{p.expr}]")
         else:
             items.append(p.name)
@@ -387,7 +378,7 @@ def json_encoder(kind: str, battery_scale: float, newline: bool = False) -> Enco
     """``json_line(decode_packet(raw, ...))``, with a newline after it when asked."""
     pieces: list[Any] = []
     _Json().walk(_template(kind, battery_scale), pieces)
-    return _compile(pieces, b"\n" if newline else b"", lazy=True)
+    return _compile(pieces, b"\n" if newline else b"")
 
 
 @lru_cache(maxsize=64)
@@ -402,7 +393,7 @@ def csv_encoder(kind: str, battery_scale: float, table: bool = False,
         if i:
             pieces.append(b",")
         form.leaf(leaf, pieces)
-    return _compile(pieces, end, lazy=True)
+    return _compile(pieces, end)
 
 
 @lru_cache(maxsize=8)

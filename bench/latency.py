@@ -359,6 +359,8 @@ def main() -> None:
                     help="also through the gateway on --engine compiled, and the compiled "
                          "read-decode-put loop in its place (builds both with cargo)")
     args = ap.parse_args()
+    if args.runs < 1 or args.packets < 1:
+        ap.error("--runs and --packets must be at least 1")
     if args.rust:
         build_rust("--rust", "example:latency_sub")
     if args.compiled:
@@ -410,6 +412,8 @@ def main() -> None:
             lat = measure()
             if len(lat) < n:
                 lost[name] = lost.get(name, 0) + n - len(lat)
+            if not lat:
+                continue  # nothing arrived on this path in this run: noted below
             m, p = summary(lat)
             medians[name].append(m)
             p99s[name].append(p)
@@ -417,8 +421,11 @@ def main() -> None:
           f"figure is the median over runs (range)")
     for name, _ in paths:
         ms, ps = medians[name], p99s[name]
+        if not ms:
+            print(f"{name}: nothing received")
+            continue
         print(f"{name}:\n    median {spread(ms)} ms  p99 {spread(ps)} ms", end="")
-        if name != RAW:
+        if name != RAW and len(ms) == len(medians[RAW]):
             ratio = statistics.median(ms) / statistics.median(medians[RAW])
             per_run = [m / r for m, r in zip(ms, medians[RAW], strict=True)]
             print(f"\n    ratio to raw Zenoh {ratio:.2f}x (medians over runs; run by run "

@@ -46,7 +46,10 @@ ENGINE = "ifi-gateway-live"
 ENGINE_ENV = "IFI_GATEWAY_LIVE"  # a path to the binary, before PATH and the build folders
 START_WAIT_S = 10.0  # for the engine's first word on its session
 RESTART_MAX_S = 5.0
-HEALTH_GAP_S = 0.9  # health once a second from batches that come once or twice a second
+# Health goes out with a batch unless the last went out this recently: once a second from
+# batches that come once a second or (recording) twice, and a late batch does not make the
+# next one skip.
+HEALTH_GAP_S = 0.6
 _BUILT = Path(__file__).resolve().parent.parent / "clients" / "rust" / "target"
 
 

@@ -432,7 +432,7 @@ def _serve_compiled(args: argparse.Namespace, source: Source, options: Any,
     gw = Gateway(source, engine.decoder, engine, recorder, stop)  # type: ignore[arg-type]
     gw.team_map = team_map
     engine.gateway = gw
-    source.want(1)  # the engine's reads block until a byte is in (pyserial left VMIN 0)
+    source.want(1)  # the engine's VMIN until it sets its own (pyserial left 0)
     try:
         engine.start()
     except EngineError as e:

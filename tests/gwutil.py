@@ -36,15 +36,20 @@ def build_engine(into: Path, *features: str) -> Path:
     binary the other tests find stays the default build."""
     cargo = shutil.which("cargo")
     assert cargo, "cargo is needed (install Rust with rustup)"
-    target = Path(os.environ.get("CARGO_TARGET_DIR", CRATE / "target"))
+    target = CRATE / os.environ.get("CARGO_TARGET_DIR", "target")  # as cargo resolves it
     build = [cargo, "build", "--quiet", "--bin", "ifi-gateway-live"]
-    runs = [[*build, "--features", ",".join(features)], build] if features else [build]
     copy = into / ("ifi-gateway-live" + "".join(f"-{f}" for f in features))
-    for i, argv in enumerate(runs):
+
+    def run(argv: list[str]) -> None:
         p = subprocess.run(argv, cwd=CRATE, capture_output=True, text=True, timeout=1800)
         assert p.returncode == 0, p.stderr[-3000:]
-        if i == 0:
-            shutil.copy2(target / "debug" / "ifi-gateway-live", copy)
+
+    try:
+        run([*build, "--features", ",".join(features)] if features else build)
+        shutil.copy2(target / "debug" / "ifi-gateway-live", copy)
+    finally:
+        if features:
+            run(build)
     return copy
 
 

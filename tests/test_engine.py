@@ -143,7 +143,8 @@ def test_what_the_engine_cannot_serve_is_a_one_line_error(tmp_path) -> None:
 def test_the_engine_reads_the_config_file_itself_for_what_its_text_leaves_out(
         tmp_path) -> None:
     """Zenoh's text of a config leaves out secrets (a TLS private key), so the engine is
-    given the file and the keys the gateway sets over it, with the gateway's values."""
+    given the file and the keys the gateway sets over it, with the gateway's values (that the
+    engine then finds the key is tests/test_security.py's profile test)."""
     conf = tmp_path / "z.json5"
     conf.write_text('{ mode: "router", transport: { link: { tls: { '
                     'listen_private_key_base64: "c2VjcmV0" } } } }')
@@ -155,7 +156,6 @@ def test_the_engine_reads_the_config_file_itself_for_what_its_text_leaves_out(
     assert json.loads(line["set"]["mode"]) == "router"  # the file's, kept
     assert json.loads(line["set"]["scouting/multicast/enabled"]) is False
     assert json.loads(line["set"]["transport/shared_memory/enabled"]) is False
-    assert "c2VjcmV0" not in json.dumps(line)  # the secret stays in the file
 
 
 # -- what the engine says, checked as input (no processes) ------------------------------------

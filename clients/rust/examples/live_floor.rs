@@ -15,6 +15,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use ifi_client::messages::RawPacket;
 use ifi_client::{Event, Mode, StreamDecoder};
 use tokio::io::unix::AsyncFd;
+use tokio::io::Interest;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig};
@@ -63,7 +64,8 @@ fn main() -> ExitCode {
         let mut decoder = StreamDecoder::new(Mode::Auto);
         let mut buf = [0u8; 4096];
         // SAFETY: the AsyncFd owns the file, so its descriptor stays open while registered.
-        let Ok(port) = (unsafe { AsyncFd::register(port) }) else {
+        let Ok(port) = (unsafe { AsyncFd::register_with_interest(port, Interest::READABLE) })
+        else {
             return ExitCode::from(1);
         };
         loop {

@@ -33,6 +33,7 @@ use ifi_client::messages::RawPacket;
 use ifi_client::{keys, Event, Message, Mode, StreamDecoder};
 use serde_json::{json, Value};
 use tokio::io::unix::AsyncFd;
+use tokio::io::Interest;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
@@ -123,7 +124,7 @@ fn say_and_exit(out: &Mutex<std::io::Stdout>, value: &Value, code: i32) -> ! {
 /// (shared with what was put, not copied).
 struct Zenoh {
     session: Mutex<Option<zenoh::Session>>,
-    pubs: Mutex<HashMap<String, AdvancedPublisher<'static>>>,
+    pubs: Mutex<HashMap<String, Arc<AdvancedPublisher<'static>>>>,
     latest: Arc<Mutex<HashMap<String, ZBytes>>>,
     published: AtomicU64,
 }
@@ -140,13 +141,28 @@ impl Zenoh {
             latest.insert(key.to_string(), payload.clone());
         }
         drop(latest);
-        let session = self.session.lock().unwrap_or_else(|e| e.into_inner());
-        let Some(session) = session.as_ref() else {
+        let Some(publisher) = self.publisher(key, live) else {
             return; // published when the session opens
         };
-        let mut pubs = self.pubs.lock().unwrap_or_else(|e| e.into_inner());
-        if !pubs.contains_key(key) {
-            let declared = session
+        if publisher.put(payload).wait().is_ok() {
+            self.published.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The key's publisher, declared on first use with no lock held. A declaration may wait
+    /// for room in a full link queue; `block_in_place` lets the TX runtime's thread, which
+    /// the reader shares and which empties that queue, go on meanwhile.
+    fn publisher(&self, key: &str, live: bool) -> Option<Arc<AdvancedPublisher<'static>>> {
+        if let Some(p) = self.pubs.lock().unwrap_or_else(|e| e.into_inner()).get(key) {
+            return Some(p.clone());
+        }
+        let session = self
+            .session
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()?;
+        let declared = tokio::task::block_in_place(|| {
+            session
                 .declare_publisher(key.to_string())
                 .encoding("application/msgpack")
                 .congestion_control(CongestionControl::Drop)
@@ -157,17 +173,16 @@ impl Zenoh {
                 })
                 .cache(CacheConfig::default().max_samples(1))
                 .publisher_detection()
-                .wait();
-            match declared {
-                Ok(p) => {
-                    pubs.insert(key.to_string(), p);
-                }
-                Err(_) => return,
-            }
-        }
-        if pubs[key].put(payload).wait().is_ok() {
-            self.published.fetch_add(1, Ordering::Relaxed);
-        }
+                .wait()
+        })
+        .ok()?;
+        let mut pubs = self.pubs.lock().unwrap_or_else(|e| e.into_inner());
+        // Another thread may have declared it meanwhile: keep one.
+        Some(
+            pubs.entry(key.to_string())
+                .or_insert(Arc::new(declared))
+                .clone(),
+        )
     }
 
     /// Open until it works (a client whose router is down retries), then declare the token
@@ -283,15 +298,17 @@ fn main() -> ExitCode {
     if stdin.read_line(&mut line).is_err() {
         return ExitCode::from(2);
     }
-    let config = match read_config(line.trim()) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("ifi-gateway-live: error: the Zenoh config: {e}");
-            return ExitCode::from(2);
-        }
-    };
     let opts = Arc::new(opts);
     let out = Arc::new(Mutex::new(std::io::stdout()));
+    // Said as fatal, so the gateway stops with it rather than starting the engine again.
+    let config = match read_config(line.trim()) {
+        Ok(c) => c,
+        Err(e) => say_and_exit(
+            &out,
+            &json!({ "fatal": format!("the Zenoh config: {e}") }),
+            1,
+        ),
+    };
     if let Some(feature) = missing_feature(&config) {
         let why = format!(
             "this ifi-gateway-live was built without {feature}, which the Zenoh config uses: \
@@ -485,8 +502,10 @@ async fn read_device(
         }
     };
     let mut vmin = Vmin::new(&port);
+    // Readable only: a tty is always writable, and epoll watching that too woke this thread
+    // for every byte in, whatever VMIN says.
     // SAFETY: the AsyncFd owns the file, so its descriptor stays open while registered.
-    let port = match unsafe { AsyncFd::register(port) } {
+    let port = match unsafe { AsyncFd::register_with_interest(port, Interest::READABLE) } {
         Ok(p) => p,
         Err(e) => {
             say(out, &json!({"lost": e.to_string()}));

@@ -160,9 +160,11 @@ def test_rust_latest_gateways_and_health_against_the_python_gateway(examples: Pa
         gw.stop()
 
 
+@pytest.mark.parametrize("confirm", [False, True], ids=["live", "confirm"])
 @pytest.mark.parametrize("source", ["rc", "oi"])
 def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, tmp_path: Path,
-                                                               source: str) -> None:
+                                                               source: str,
+                                                               confirm: bool) -> None:
     from ifi_client.protocol.stream import StreamDecoder
 
     for seed in range(6):
@@ -172,14 +174,15 @@ def test_rust_stream_decoder_matches_python_on_damaged_streams(examples: Path, t
         capture = tmp_path / f"cap{seed}.bin"
         capture.write_bytes(stream)
         chunk = 1 + seed * 37
-        d = StreamDecoder()
+        d = StreamDecoder(confirm=confirm)
         items: list = []
         for i in range(0, len(stream), chunk):
             items += d.receive_data(stream[i:i + chunk])
         items += d.end_of_stream()
         want = [{"frame": f.FRAME, "seq": f.seq, "raw": f.raw.hex()} for f in items
                 if hasattr(f, "FRAME")]
-        p = subprocess.run([str(examples / "decode"), str(capture), "auto", str(chunk)],
+        p = subprocess.run([str(examples / "decode"), *(["--confirm"] if confirm else []),
+                            str(capture), "auto", str(chunk)],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
         lines = [json.loads(x) for x in p.stdout.splitlines()]

@@ -1,7 +1,7 @@
 //! Decode a raw capture with the Rust streaming decoder, in pieces of a given size:
 //! prints one JSON line per frame (`frame`, `seq`, `raw` hex) and a last line of counters.
 //!
-//!     cargo run --example decode -- CAPTURE [auto|rc|oi] [CHUNK]
+//!     cargo run --example decode -- [--confirm] CAPTURE [auto|rc|oi] [CHUNK]
 
 use std::io::Write;
 use std::process::ExitCode;
@@ -10,13 +10,17 @@ use ifi_client::decode::bytes_to_hex;
 use ifi_client::{Event, Mode, StreamDecoder};
 
 const USAGE: &str = "\
-usage: decode CAPTURE [auto|rc|oi] [CHUNK]
+usage: decode [--confirm] CAPTURE [auto|rc|oi] [CHUNK]
 
 Decodes a raw capture with the Rust stream decoder, fed in CHUNK-byte pieces (default 4096):
-one JSON line per frame, then one of the decoder's counters.";
+one JSON line per frame, then one of the decoder's counters. With --confirm, a packet in lock
+is released only once the next packet's marker confirms its end, as `ifi-gateway decode` does
+by default.";
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let confirm = args.iter().any(|a| a == "--confirm");
+    args.retain(|a| a != "--confirm");
     if args.iter().any(|a| a == "-h" || a == "--help") {
         println!("{USAGE}");
         return ExitCode::SUCCESS;
@@ -32,7 +36,9 @@ fn main() -> ExitCode {
         return fail(format!("unexpected argument {:?} (see --help)", args[3]));
     }
     let Some(path) = args.first() else {
-        return fail("a CAPTURE file is needed: decode CAPTURE [auto|rc|oi] [CHUNK]".into());
+        return fail(
+            "a CAPTURE file is needed: decode [--confirm] CAPTURE [auto|rc|oi] [CHUNK]".into(),
+        );
     };
     let mode = match args.get(1).map(String::as_str) {
         None | Some("auto") => Mode::Auto,
@@ -49,7 +55,7 @@ fn main() -> ExitCode {
         Ok(d) => d,
         Err(e) => return fail(format!("{path}: {e}")),
     };
-    let mut d = StreamDecoder::new(mode);
+    let mut d = StreamDecoder::new(mode).with_confirm(confirm);
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     let mut events = Vec::new();
     for piece in data.chunks(chunk) {

@@ -303,14 +303,13 @@ class Engine:
         if not isinstance(reads, list) or not isinstance(events, list):
             raise ValueError("reads and events are lists")
         read_bytes = _count(msg, "read_bytes")
+        chunks = [(t, bytes.fromhex(data)) for t, data in reads]
         if gw is not None:
             gw.bytes_read += read_bytes
-        for t, data in reads:
-            chunk = bytes.fromhex(data)
-            if gw is not None and gw.recorder is not None:
-                gw._record(int(t), chunk)
-        if gw is not None and gw.recorder is not None:
-            gw._record(None, b"")
+            if gw.recorder is not None:
+                for t, chunk in chunks:
+                    gw._record(int(t), chunk)
+                gw._record(None, b"")
         self.decoder.update(msg["stats"])
         published = msg["stats"].get("published")
         if isinstance(published, int) and published >= 0:

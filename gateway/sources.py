@@ -302,22 +302,24 @@ class ReplaySource(Source):
     def _iter(self) -> Iterator[tuple[int | None, Chunk]]:
         """(recorded time, or None for a raw capture, and the data or RESET). A damaged
         stretch of the recording is logged where the reader finds it, on the first pass."""
-        damage: list[Damage] = []
-        told = 0
+        damage: list[Damage] = []  # found and not yet logged
+
+        def tell() -> None:
+            for d in damage:
+                log.warning("%s", d)
+            damage.clear()
+
         first = True
         while True:
             for t, data in read_chunks(self.path, damage if first else None):
-                for d in damage[told:]:
-                    log.warning("%s", d)
-                told = len(damage)
+                tell()
                 if t == 0 and not isinstance(data, Reset):
                     for i in range(0, len(data), PACKET_SIZE):
                         yield None, data[i:i + PACKET_SIZE]
                 else:
                     yield t, data
-            for d in damage[told:]:  # a torn tail is found after the last record
-                log.warning("%s", d)
-            told, first = len(damage), False
+            tell()  # a torn tail is found after the last record
+            first = False
             if not self.loop:
                 return
             yield None, RESET  # between loops, as after a reconnect

@@ -130,7 +130,7 @@ struct Zenoh {
 }
 
 impl Zenoh {
-    fn put(&self, key: &str, payload: impl Into<ZBytes>, live: bool) {
+    fn put(&self, key: &str, payload: impl Into<ZBytes>) {
         let payload = payload.into();
         let mut latest = self.latest.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(kept) = latest.get_mut(key) {
@@ -141,7 +141,7 @@ impl Zenoh {
             latest.insert(key.to_string(), payload.clone());
         }
         drop(latest);
-        let Some(publisher) = self.publisher(key, live) else {
+        let Some(publisher) = self.publisher(key) else {
             return; // published when the session opens
         };
         if publisher.put(payload).wait().is_ok() {
@@ -151,8 +151,9 @@ impl Zenoh {
 
     /// The key's publisher, declared on first use with no lock held. A declaration may wait
     /// for room in a full link queue; `block_in_place` lets the TX runtime's thread, which
-    /// the reader shares and which empties that queue, go on meanwhile.
-    fn publisher(&self, key: &str, live: bool) -> Option<Arc<AdvancedPublisher<'static>>> {
+    /// the reader shares and which empties that queue, go on meanwhile. Frames and raw
+    /// packets go at the live priority, health and the map below it.
+    fn publisher(&self, key: &str) -> Option<Arc<AdvancedPublisher<'static>>> {
         if let Some(p) = self.pubs.lock().unwrap_or_else(|e| e.into_inner()).get(key) {
             return Some(p.clone());
         }
@@ -161,6 +162,7 @@ impl Zenoh {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .clone()?;
+        let live = !key.ends_with("/health") && !key.ends_with("/map");
         let declared = tokio::task::block_in_place(|| {
             session
                 .declare_publisher(key.to_string())
@@ -216,17 +218,24 @@ impl Zenoh {
         let queryable = session
             .declare_queryable(format!("{}/**", opts.prefix))
             .callback(move |query| {
-                let latest = latest.lock().unwrap_or_else(|e| e.into_inner()).clone();
-                for (key, payload) in latest {
-                    let Ok(k) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
-                        continue;
-                    };
-                    if query.key_expr().intersects(&k) {
-                        let _ = query
-                            .reply(k, payload)
-                            .encoding("application/msgpack")
-                            .wait();
-                    }
+                // The matching entries, taken under the lock; replied to without it.
+                let matching: Vec<_> = latest
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .iter()
+                    .filter_map(|(key, payload)| {
+                        let k = zenoh::key_expr::KeyExpr::try_from(key.clone()).ok()?;
+                        query
+                            .key_expr()
+                            .intersects(&k)
+                            .then(|| (k, payload.clone()))
+                    })
+                    .collect();
+                for (k, payload) in matching {
+                    let _ = query
+                        .reply(k, payload)
+                        .encoding("application/msgpack")
+                        .wait();
                 }
             })
             .wait();
@@ -243,8 +252,7 @@ impl Zenoh {
             .unwrap_or_else(|e| e.into_inner())
             .clone();
         for (key, payload) in waiting {
-            let live = !key.ends_with("/health") && !key.ends_with("/map");
-            self.put(&key, payload, live);
+            self.put(&key, payload);
         }
     }
 }
@@ -348,11 +356,11 @@ fn main() -> ExitCode {
                 zenoh.clone(),
                 decoder.clone(),
                 batch.clone(),
-                out.clone(),
             ));
-            if let Err(e) = zenoh_runtime::ZRuntime::TX.block_on(reader) {
-                say(&out, &json!({"lost": format!("the reader failed: {e}")}));
-            }
+            let why = zenoh_runtime::ZRuntime::TX
+                .block_on(reader)
+                .unwrap_or_else(|e| format!("the reader failed: {e}"));
+            say(&out, &json!({ "lost": why }));
             if open_rx.recv().is_err() {
                 return; // the gateway has gone
             }
@@ -379,7 +387,7 @@ fn main() -> ExitCode {
         match (parts.next(), parts.next(), parts.next()) {
             (Some("put"), Some(key), Some(hex)) => {
                 if let Some(payload) = ifi_client::decode::hex_to_bytes(hex) {
-                    zenoh.put(key, payload, false);
+                    zenoh.put(key, payload);
                 }
             }
             (Some("open"), None, None) => {
@@ -404,16 +412,16 @@ fn read_config(line: &str) -> Result<zenoh::Config, String> {
         Some(_) => return Err("\"file\" must be a path or null".into()),
     };
     let set = match v.get("set") {
-        Some(Value::Object(set)) => set.clone(),
-        None => Default::default(),
+        Some(Value::Object(set)) => Some(set),
+        None => None,
         Some(_) => return Err("\"set\" must be an object".into()),
     };
-    for (key, value) in set {
+    for (key, value) in set.into_iter().flatten() {
         let Value::String(value) = value else {
             return Err(format!("{key}: the value must be JSON text"));
         };
         config
-            .insert_json5(&key, &value)
+            .insert_json5(key, value)
             .map_err(|e| format!("{key}: {e}"))?;
     }
     Ok(config)
@@ -475,7 +483,8 @@ fn send_batch(
     );
 }
 
-/// Read, decode and publish until a read fails; every read goes to the batch for recording.
+/// Read, decode and publish until a read fails, and say why; every read goes to the batch
+/// for recording.
 ///
 /// This runs as a task on Zenoh's TX runtime, the thread that writes to the links: a put
 /// wakes the link's writer on this same thread, which runs once this task waits for the next
@@ -486,20 +495,15 @@ async fn read_device(
     zenoh: Arc<Zenoh>,
     decoder: Arc<Mutex<StreamDecoder>>,
     batch: Arc<Mutex<Batch>>,
-    out: Arc<Mutex<std::io::Stdout>>,
-) {
+) -> String {
     use std::os::unix::fs::OpenOptionsExt;
-    let out = &*out;
     let port = match std::fs::OpenOptions::new()
         .read(true)
         .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
         .open(&opts.device)
     {
         Ok(f) => f,
-        Err(e) => {
-            say(out, &json!({"lost": e.to_string()}));
-            return;
-        }
+        Err(e) => return e.to_string(),
     };
     let mut vmin = Vmin::new(&port);
     // Readable only: a tty is always writable, and epoll watching that too woke this thread
@@ -507,35 +511,20 @@ async fn read_device(
     // SAFETY: the AsyncFd owns the file, so its descriptor stays open while registered.
     let port = match unsafe { AsyncFd::register_with_interest(port, Interest::READABLE) } {
         Ok(p) => p,
-        Err(e) => {
-            say(out, &json!({"lost": e.to_string()}));
-            return;
-        }
+        Err(e) => return e.to_string(),
     };
     let mut buf = [0u8; 4096];
     loop {
         let mut ready = match port.readable().await {
             Ok(r) => r,
-            Err(e) => {
-                say(out, &json!({"lost": e.to_string()}));
-                return;
-            }
+            Err(e) => return e.to_string(),
         };
         let n = match ready.try_io(|f| f.get_ref().read(&mut buf)) {
             Err(_would_block) => continue,
-            Ok(Ok(0)) => {
-                say(
-                    out,
-                    &json!({"lost": "device returned no data (disconnected?)"}),
-                );
-                return;
-            }
+            Ok(Ok(0)) => return "device returned no data (disconnected?)".into(),
             Ok(Ok(n)) => n,
             Ok(Err(e)) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Ok(Err(e)) => {
-                say(out, &json!({"lost": e.to_string()}));
-                return;
-            }
+            Ok(Err(e)) => return e.to_string(),
         };
         if n < buf.len() {
             // The read took all there was: wait for more without a read that says so.
@@ -552,37 +541,39 @@ async fn read_device(
             match event {
                 Event::Frame(frame) => {
                     let team = frame.team();
-                    let base = format!("{}/{team}/", opts.prefix);
+                    let kind = frame.kind().as_str();
                     zenoh.put(
-                        &(base.clone() + frame.kind().as_str()),
+                        &format!("{}/{team}/{kind}", opts.prefix),
                         frame.to_msgpack(),
-                        true,
                     );
-                    let raw = RawPacket {
-                        seq: frame.seq(),
-                        rx_time_ns: frame.rx_time_ns(),
-                        frame: frame.kind().as_str().to_string(),
-                        team,
-                        raw: frame.raw().to_vec(),
-                    };
-                    zenoh.put(&(base + "raw"), Message::Raw(raw).to_msgpack(), true);
+                    put_raw(
+                        &zenoh,
+                        &opts.prefix,
+                        RawPacket {
+                            seq: frame.seq(),
+                            rx_time_ns: frame.rx_time_ns(),
+                            frame: kind.to_string(),
+                            team,
+                            raw: frame.raw().to_vec(),
+                        },
+                    );
                 }
                 Event::UndefinedFrame {
                     seq,
                     team,
                     raw,
                     rx_time_ns,
-                } => {
-                    let raw = RawPacket {
+                } => put_raw(
+                    &zenoh,
+                    &opts.prefix,
+                    RawPacket {
                         seq: *seq,
                         rx_time_ns: *rx_time_ns,
                         frame: "undefined".into(),
                         team: *team,
                         raw: raw.clone(),
-                    };
-                    let key = format!("{}/{team}/raw", opts.prefix);
-                    zenoh.put(&key, Message::Raw(raw).to_msgpack(), true);
-                }
+                    },
+                ),
                 other => noted.extend(event_json(other)),
             }
         }
@@ -594,6 +585,12 @@ async fn read_device(
         }
         b.events.extend(noted);
     }
+}
+
+/// A raw packet on its team's raw key, after its frame (when it had one).
+fn put_raw(zenoh: &Zenoh, prefix: &str, raw: RawPacket) {
+    let key = format!("{prefix}/{}/raw", raw.team);
+    zenoh.put(&key, Message::Raw(raw).to_msgpack());
 }
 
 /// The tty's VMIN, from the decoder's `bytes_wanted` (VTIME 0): a packet that a USB adapter

@@ -42,6 +42,8 @@ import time
 import tty
 from pathlib import Path
 
+from latency import build_rust  # the sibling bench's release builds of the Rust targets
+
 ENV = dict(os.environ)  # the installed packages (scripts/dev bench, or a venv with both)
 ROOT = Path(__file__).resolve().parent.parent
 COMPILED = ROOT / "clients/rust/target/release/examples/live_floor"
@@ -215,17 +217,6 @@ def run_one(kind: str, packets: int, rate: float, idle_too: bool,
     return out
 
 
-def build_compiled() -> None:
-    """``--compiled``: the compiled loop (examples/live_floor.rs) and the gateway's compiled
-    engine (ifi-gateway-live), in release mode (minutes the first time)."""
-    for kind, name in (("example", "live_floor"), ("bin", "ifi-gateway-live")):
-        try:
-            subprocess.run(["cargo", "build", "--release", "--quiet", f"--{kind}", name],
-                           cwd=ROOT / "clients/rust", check=True)
-        except (OSError, subprocess.CalledProcessError) as e:
-            raise SystemExit(f"--compiled: cannot build the Rust {kind} {name}: {e}") from None
-
-
 def spread(values: list[float]) -> str:
     return f"{statistics.median(values):6.2f} (range {min(values):.2f}-{max(values):.2f})"
 
@@ -242,7 +233,7 @@ def main() -> None:
                          "compiled (builds both with cargo)")
     args = ap.parse_args()
     if args.compiled:
-        build_compiled()
+        build_rust("--compiled", "example:live_floor", "bin:ifi-gateway-live")
     compiled: list[dict[str, float]] = []
     engine: list[dict[str, float]] = []
     gw: list[dict[str, float]] = []

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from gateway import cli
 from ifi_client.protocol.recording import RecordingWriter, read_chunks
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 from ifi_client.tools.decode import decode_file
 
 ROOT = Path(__file__).resolve().parent.parent

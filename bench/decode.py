@@ -26,8 +26,8 @@ from pathlib import Path
 from ifi_client.protocol import wire
 from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.messages import Frame, json_line
-from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import StreamDecoder
+from ifi_client.simulator import Simulator
 
 CHUNK = 4096  # what a busy serial read or a capture read hands over
 UNDECIDED = (Path(__file__).resolve().parent.parent / "tests" / "captures"

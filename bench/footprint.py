@@ -155,7 +155,7 @@ def write_packet(fd: int, packet: bytes, trickle: bool) -> None:
 
 def run_one(kind: str, packets: int, rate: float, idle_too: bool,
             trickle: bool = False) -> dict[str, float]:
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()

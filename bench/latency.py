@@ -280,7 +280,7 @@ def through_gateway(sub_argv: Callable[[int, int], list[str]], count: int, rate:
     """Packets through a gateway (or the compiled loop) to the subscriber
     ``sub_argv(port, count)`` starts: (write times, what the subscriber printed for each
     seq)."""
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     sim = Simulator()
     with gateway_on_pty(compiled) as (master, port):
@@ -378,7 +378,7 @@ def ordered_packets(order: tuple[str, ...], count: int, irregular: float,
     every source sees the same stream)."""
     import random
 
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     rng = random.Random(seed)
     sims = {k: Simulator(order=(k,)) for k in ("status", "extended", "legacy")}
@@ -492,7 +492,7 @@ def main() -> None:
     if args.compiled:
         build_rust("--compiled", "example:live_floor")
     from ifi_client.protocol.packet import decode_packet
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     frame = decode_packet(Simulator().packet(0))
     assert frame is not None

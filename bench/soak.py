@@ -33,7 +33,7 @@ from pathlib import Path
 from venue import ENV, cpu_ns, ep, free_port, read_line, rss_mb, wait_port
 
 from ifi_client.protocol.layout import PACKET_SIZE
-from ifi_client.protocol.simulator import PACKET_RATE_HZ
+from ifi_client.simulator import PACKET_RATE_HZ
 
 WARMUP_SHARE = 0.2  # the first fifth of the run is warm-up: caches, allocator pools, JIT-free
 RSS_FLAT_MB = 5.0

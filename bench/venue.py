@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ifi_client.protocol.simulator import PACKET_RATE_HZ
+from ifi_client.simulator import PACKET_RATE_HZ
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 FIRST_TEAM = 1001

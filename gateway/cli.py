@@ -14,8 +14,8 @@ from ifi_client.protocol import wire
 from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.names import MapError, load_map
 from ifi_client.protocol.recording import CaptureError, Damage
-from ifi_client.protocol.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import SOURCES
+from ifi_client.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.tools.args import (
     OneLineParser,
     UsageError,

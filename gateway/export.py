@@ -45,7 +45,7 @@ from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.messages import Frame, json_dict, json_line
 from ifi_client.protocol.names import TeamMap
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import PACKET_PERIOD_S
+from ifi_client.simulator import PACKET_PERIOD_S
 from ifi_client.tools.foxglove import (
     NamedMessages,
     channel_messages,

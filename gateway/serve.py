@@ -44,7 +44,6 @@ from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, SourceMode
 from ifi_client.protocol.messages import Event, Health, RawPacket
 from ifi_client.protocol.names import MapError, TeamMap, load_map
 from ifi_client.protocol.recording import RecordingWriter, Reset
-from ifi_client.protocol.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.protocol.stream import (
     SOURCES,
     AlternationDetected,
@@ -57,6 +56,7 @@ from ifi_client.protocol.stream import (
     UndefinedFrameReceived,
 )
 from ifi_client.protocol.validate import MAX_BATTERY_SCALE
+from ifi_client.simulator import PACKET_RATE_HZ, Simulator
 from ifi_client.tools.args import UsageError, int_range, positive_float
 
 log = logging.getLogger("ifi-gateway")

@@ -38,7 +38,7 @@ from ifi_client.protocol.recording import (
     capture_files,
     read_chunks,
 )
-from ifi_client.protocol.simulator import PACKET_PERIOD_S, Simulator
+from ifi_client.simulator import PACKET_PERIOD_S, Simulator
 
 log = logging.getLogger("ifi-gateway")
 

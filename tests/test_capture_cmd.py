@@ -14,7 +14,7 @@ import pytest
 from gwutil import ENV, Pty, wait_for
 
 from ifi_client.protocol.recording import read_chunks
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e
 

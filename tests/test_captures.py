@@ -27,7 +27,7 @@ from gateway.capture_cmd import (
 )
 from gateway.cli import main
 from ifi_client.protocol.recording import read_chunks
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 CAPTURES = ROOT / "tests" / "captures"
 

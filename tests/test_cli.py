@@ -15,7 +15,7 @@ import pytest
 
 from gateway.sources import ReplaySource
 from ifi_client.protocol.recording import RecordingWriter, Reset
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 

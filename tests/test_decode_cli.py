@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from gwutil import ENV, wait_for
 
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e  # subprocesses
 

@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ifi_client.protocol.messages import Frame
-from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import (
     BACKFILL_BYTES,
     MAX_RIVAL_PACKETS,
@@ -24,6 +23,7 @@ from ifi_client.protocol.stream import (
     TeamChanged,
     UndefinedFrameReceived,
 )
+from ifi_client.simulator import Simulator
 
 RC = Simulator(source="rc", team=1234)
 OI = Simulator(source="oi", team=1234)
@@ -460,7 +460,7 @@ def test_equally_valid_phases_wait_for_evidence_and_say_so() -> None:
 
 @pytest.mark.slow  # a recall over 3,000 damaged packets
 def test_team_4095_channel_63_decodes_with_the_same_recall() -> None:
-    from ifi_client.protocol.simulator import FaultInjector, Faults
+    from ifi_client.simulator import FaultInjector, Faults
 
     for team, channel in ((4095, 63), (1234, 7)):
         sim = Simulator(team=team, channel=channel, seed=4)
@@ -851,7 +851,7 @@ def test_the_short_live_path_leaves_what_the_general_path_leaves(source: str,
     """Whole packets a read, the gateway's usual case, through the short path and through the
     general one alone: the same events and the same state after every read, across damage,
     noise and lost bytes that break and retake the lock."""
-    from ifi_client.protocol.simulator import FaultInjector, Faults
+    from ifi_client.simulator import FaultInjector, Faults
 
     sim = Simulator(source=sim_source, seed=7)
     faults = FaultInjector(Faults(noise=0.02, drop=0.02, flip=0.02, marker=0.02), seed=3)

@@ -20,7 +20,7 @@ from gateway import cli, export
 from ifi_client.protocol.messages import Frame, json_dict
 from ifi_client.protocol.names import TeamMap, map_from_toml
 from ifi_client.protocol.recording import RecordingWriter
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 from ifi_client.tools.decode import decode_file
 
 T0 = 1_765_000_000_000_000_000

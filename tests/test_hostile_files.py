@@ -20,7 +20,7 @@ from ifi_client.protocol.recording import (
     RecordingWriter,
     read_chunks,
 )
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 
 def recording(tmp_path: Path, packets: int = 400) -> tuple[Path, list[bytes]]:

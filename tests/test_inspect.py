@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from gateway.cli import main
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 KEYS = {"bytes", "packets", "period_bytes", "mode", "teams", "channels", "frames",
         "packet_number", "offsets", "mode_changes", "findings"}

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 pytestmark = [pytest.mark.e2e,  # builds a virtual environment with pip
               pytest.mark.timeout(1200)]  # pip alone may take 600 s

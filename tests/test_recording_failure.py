@@ -24,7 +24,7 @@ from gwutil import (
 )
 
 from ifi_client.protocol.messages import StatusFrame
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e
 

@@ -9,8 +9,8 @@ import pytest
 from conftest import slow_for
 
 from ifi_client.protocol.messages import Frame
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 PACKETS = 12_000  # ~5 minutes of telemetry
 

@@ -34,9 +34,9 @@ from gwutil import (
 
 from ifi_client.protocol.messages import Frame, json_dict
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
 from ifi_client.protocol.validate import decode_message
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 pytestmark = [pytest.mark.e2e,  # real processes or Zenoh sessions
               pytest.mark.timeout(2400)]  # a cold cargo build may take 1800 s

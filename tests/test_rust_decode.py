@@ -15,7 +15,7 @@ from conftest import ROOT
 from gwutil import ENV
 
 from ifi_client.protocol.recording import RESET, RecordingWriter
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 pytestmark = pytest.mark.e2e
 

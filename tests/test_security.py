@@ -37,8 +37,8 @@ from ifi_client.client import ConnectError
 from ifi_client.client.client import CONFLICT_WINDOW_S, PIN_SILENT_S, Client, Sources
 from ifi_client.protocol.messages import MSGPACK_ENCODING, Frame, Health, StatusFrame
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.validate import check_frame, decode_message
+from ifi_client.simulator import Simulator
 
 FORGED_SEQ = 10**12  # every forgery carries a seq the gateway will not reach in a test
 

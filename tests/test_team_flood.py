@@ -11,7 +11,7 @@ import pytest
 from gwutil import Collector, Pty, client, free_port, serve_args, start_gateway, wait_for
 
 from gateway.publisher import MAX_TEAMS
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e
 

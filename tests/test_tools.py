@@ -413,7 +413,7 @@ def test_ifi_watch_started_after_the_source_stopped_never_says_live(tmp_path: Pa
     port = free_port()
     router = zenoh.open(router_config(port))
     capture = tmp_path / "short.bin"
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     capture.write_bytes(Simulator().stream(60))
     gw = GatewayProc(["--replay", str(capture), "--speed", "4", "--no-multicast", "--name",

@@ -27,7 +27,7 @@ from ifi_client import Client
 from ifi_client.protocol.messages import Frame, StatusFrame
 from ifi_client.protocol.names import load_map
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e
 

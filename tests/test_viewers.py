@@ -33,7 +33,7 @@ from ifi_client.protocol.layout import USER_BYTE2_OFFSET
 from ifi_client.protocol.messages import Frame
 from ifi_client.protocol.names import map_from_toml
 from ifi_client.protocol.recording import RecordingWriter
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 from ifi_client.tools import foxglove
 from ifi_client.tools.decode import decode_file
 

@@ -27,8 +27,8 @@ from gwutil import (
 
 from ifi_client.protocol.messages import Frame, RawPacket
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import StreamDecoder
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 

@@ -21,7 +21,7 @@ from gwutil import ENV, GatewayProc, ep, free_port, router_config, wait_for
 
 from ifi_client.protocol.names import NamedValue
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 from ifi_client.tools.watch import GREY, View, clean, visible_len
 
 fcntl = pytest.importorskip("fcntl")

@@ -25,7 +25,7 @@ from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 
 from ifi_client.protocol.messages import LegacyFrame, StatusFrame
-from ifi_client.protocol.simulator import Simulator
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e
 

@@ -23,8 +23,8 @@ from gwutil import ENV, Collector, client, free_port, reached_gateway, wait_for,
 
 from ifi_client import __version__
 from ifi_client.protocol.messages import Frame
-from ifi_client.protocol.simulator import Simulator
 from ifi_client.protocol.stream import StreamDecoder
+from ifi_client.simulator import Simulator
 
 pytestmark = pytest.mark.e2e  # fresh interpreters
 

@@ -108,8 +108,8 @@ def test_raw_messages_encode_to_the_same_bytes(kind: str) -> None:
 
 
 def test_a_decoder_building_json_lines_writes_what_the_frames_would() -> None:
-    from ifi_client.protocol.simulator import Simulator
     from ifi_client.protocol.stream import StreamDecoder
+    from ifi_client.simulator import Simulator
 
     for source in ("rc", "oi"):
         data = Simulator(source=source).stream(300)

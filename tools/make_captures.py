@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gateway.capture_cmd import accept_capture
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 OUT = Path(__file__).resolve().parent.parent / "tests" / "captures"
 NOISY = Faults(noise=0.01, drop=0.005, flip=0.005, marker=0.003)

@@ -18,8 +18,8 @@ from ifi_client import __version__
 from ifi_client.protocol import keys
 from ifi_client.protocol.messages import Frame, Health, RawPacket, json_dict
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.simulator import FaultInjector, Faults, Simulator
 from ifi_client.protocol.stream import Event, StreamDecoder
+from ifi_client.simulator import FaultInjector, Faults, Simulator
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "schemas" / "vectors"

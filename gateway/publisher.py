@@ -107,6 +107,9 @@ class Publisher:
         self._latest: dict[str, bytes] = {}  # the last payload put on each key
         self._teams: OrderedDict[int, set[str]] = OrderedDict()  # its keys, oldest team first
         self._last_team = -1  # the team last touched: most packets are the same team's
+        # (team, kind) -> (frame key, raw key, the frame's put, the raw's put): a packet's two
+        # puts without building a key or looking a publisher up (put_packet)
+        self._pairs: dict[tuple[int, str], tuple[str, str, Any, Any]] = {}
         self.teams_forgotten = 0
         self._lock = threading.Lock()  # declarations come from the reader and health threads
         self._token: Any = None
@@ -181,6 +184,7 @@ class Publisher:
         if session is None:
             return
         with self._lock:
+            self._pairs.clear()
             for pub in self._pubs.values():
                 try:
                     pub.undeclare()
@@ -235,6 +239,41 @@ class Publisher:
                 self.error = _one_line(e)
                 log.warning("zenoh: put %s: %s", key, self.error)
 
+    def put_packet(self, team: int, kind: str, frame: bytes, raw: bytes) -> None:
+        """A packet's frame and raw message, back to back: ``put`` of each on
+        ``<prefix>/<team>/<kind>`` and ``<prefix>/<team>/raw``, the live path's one call a
+        packet. After a team and kind's first packet, both puts go straight to their
+        publishers: on a line where every packet meets cold caches, each line of Python a
+        packet runs is time."""
+        pair = self._pairs.get((team, kind))
+        if pair is None:
+            self._first_packet(team, kind, frame, raw)
+            return
+        if team != self._last_team:
+            self._touch(team)
+        frame_key, raw_key, put_frame, put_raw = pair
+        latest = self._latest
+        latest[frame_key] = frame
+        latest[raw_key] = raw
+        try:
+            put_frame(frame)
+            put_raw(raw)
+            self.published += 2
+        except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
+            if self.error != _one_line(e):
+                self.error = _one_line(e)
+                log.warning("zenoh: put %s: %s", frame_key, self.error)
+
+    def _first_packet(self, team: int, kind: str, frame: bytes, raw: bytes) -> None:
+        base = f"{self.prefix}/{team}/"  # keys.frame_key's form
+        frame_key, raw_key = base + kind, base + keys.RAW
+        self.put(frame_key, frame, team)
+        self.put(raw_key, raw, team)
+        with self._lock:
+            pubs = self._pubs.get(frame_key), self._pubs.get(raw_key)
+            if self.session is not None and None not in pubs and team in self._teams:
+                self._pairs[(team, kind)] = (frame_key, raw_key, pubs[0].put, pubs[1].put)
+
     def _touch(self, team: int) -> None:
         """``team`` becomes the most recent; a team past ``MAX_TEAMS`` is forgotten."""
         self._last_team = team
@@ -251,6 +290,8 @@ class Publisher:
         keys_of = self._teams.pop(team)
         self.teams_forgotten += 1
         with self._lock:
+            for pair in [p for p in self._pairs if p[0] == team]:
+                del self._pairs[pair]
             pubs = [self._pubs.pop(k) for k in keys_of if k in self._pubs]
         for k in keys_of:
             self._latest.pop(k, None)

@@ -328,11 +328,9 @@ class Gateway:
                                 "each published in its own", offset)
 
     def publish(self, packet: Encoded) -> None:
-        base = f"{self.prefix}/{packet.team}/"  # keys.frame_key's form, built once per packet
         # Both encoded first, then put back to back: Zenoh's TX thread, woken by the first,
         # finds the second already queued and sends both in one write (one wake-up, not two).
-        self.publisher.put(base + packet.kind, packet.frame, packet.team)
-        self.publisher.put(base + keys.RAW, packet.raw, packet.team)
+        self.publisher.put_packet(*packet)
         if self._maps_due:
             self.republish_maps()
 

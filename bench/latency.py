@@ -4,12 +4,13 @@ baseline: raw Zenoh one-way latency of a same-sized message between two processe
 
 Both are measured at 40 Hz over --packets packets (default 400) with CLOCK_MONOTONIC, which
 all processes on one Linux machine share. Printed: median and p99 of each, and their ratio.
-Also the floor of the gateway's own path: a bare loop that selects on a pty, reads and puts
-each read (as large as a frame) to a plain subscriber, no decoding on either side; the pty
-hop and a publisher woken from idle are what it adds to raw Zenoh. And the gateway to a plain
-Python subscriber whose callback does what the raw baseline's does (keeps the payload): the
-gateway's own path, without the client's check and typed message. Aim: gateway median within
-1.3x of raw Zenoh, p99 under 3 ms.
+Also the engine's floor: a bare Python loop in the gateway's place that selects on the pty,
+reads, and puts what the gateway puts for each packet (its frame and raw message on the same
+keys, the same sizes, made ahead; health once a second), with the gateway's session settings
+and nothing decoded or encoded, to a plain Python subscriber on the frame keys whose callback
+keeps the payload; and the gateway to the same subscriber, with its ratio to that bare loop
+(aim: 1.2x). The pty hop and a publisher woken from idle are what the bare loop adds to raw
+Zenoh. Aim for the typed path: gateway median within 1.3x of raw Zenoh, p99 under 3 ms.
 
 ``--rust`` also times the path to the Rust client's typed callback (examples/latency_sub.rs);
 ``--compiled`` also runs the compiled read-decode-put floor (examples/live_floor.rs: the Rust
@@ -176,25 +177,116 @@ def role_pub_raw(port: int, count: int, rate: float, size: int) -> None:
     print(json.dumps(sent), flush=True)
 
 
-def role_pub_pty(tty_path: str, port: int, size: int) -> None:
+def bare_samples(count: int) -> list[tuple[str, bytes, bytes]]:
+    """What the gateway puts for packet ``i`` of the bench's stream (``Simulator().packet(i)``):
+    its frame key's kind, the frame and the raw message, made ahead so the bare loop encodes
+    nothing (the same sizes as the gateway's)."""
+    from ifi_client.protocol import wire
+    from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, frame_kind
+    from ifi_client.protocol.simulator import Simulator
+
+    sim = Simulator()
+    t = time.time_ns()  # as many bytes as a receive time has
+    out = []
+    for i in range(count):
+        packet = sim.packet(i)
+        kind = frame_kind(packet, False)
+        out.append((kind, wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(packet, i, t),
+                    wire.raw_encoder(kind)(packet, i, t)))
+    return out
+
+
+def bare_health() -> bytes:
+    """A health message as large as the bench gateway's."""
+    from ifi_client.protocol.messages import Health
+
+    counts = {"oi": 0, "legacy": 10_000, "extended": 10_000, "status": 10_000, "undefined": 0}
+    rates = {"oi": 0.0, "legacy": 12.5, "extended": 12.5, "status": 12.5}
+    return Health(
+        name="bench", version="0.0.0", time_ns=time.time_ns(), uptime_s=1000.123,
+        source="/dev/pts/10", source_state="open", source_error="", detected_mode="rc",
+        locked=True, team=1234, teams_seen=(1234,), bytes_read=780_000, bytes_discarded=0,
+        packets=counts, rates_hz=rates, expected_rates_hz=rates, resyncs=0,
+        candidates_rejected=0, team_changes=0, undefined_frames=0, reconnects=0,
+        published=60_000, extra={"zenoh_state": "open", "zenoh_error": "",
+                                 "teams_forgotten": 0},
+        serial_low_latency=False, latency_timer_ms=None).to_msgpack()
+
+
+def role_pub_bare(tty_path: str, port: int, count: int, decoding: bool = False) -> None:
+    """The bare loop: select on the pty, read, and put what the gateway puts for each packet
+    (its frame and raw message, made ahead by ``bare_samples``: the same keys and sizes), and a
+    health message once a second; the same session settings as the gateway, plain publishers,
+    nothing decoded or encoded. Packets are counted as they arrive whole.
+
+    ``decoding``: the same loop with the gateway's decoder and encoders in it (a
+    ``StreamDecoder`` with ``serve``'s builder; each packet it makes put as made), to tell
+    what decoding costs from what the rest of the gateway does."""
     import select
 
     import zenoh
 
+    from gateway.publisher import _tune_for_telemetry, priority_of
+    from ifi_client.client.session import SessionOptions
+    from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
+    from ifi_client.protocol.messages import MSGPACK_ENCODING
+
+    samples = bare_samples(count)
+    health = bare_health()
     fd = os.open(tty_path, os.O_RDONLY | os.O_NOCTTY)
-    config = zconfig("peer", listen=f"tcp/127.0.0.1:{port}")
-    config.insert_json5("transport/shared_memory/enabled", "false")
+    config = SessionOptions(mode="peer", listen=[f"tcp/127.0.0.1:{port}"], multicast=False,
+                            timestamping=True).to_config()
+    _tune_for_telemetry(config)
     with zenoh.open(config) as z:
-        pub = z.declare_publisher("bench/raw", encoding="application/msgpack",
-                                  congestion_control=zenoh.CongestionControl.DROP)
-        pad = bytes(max(0, size - 26))
+        def publisher(key: str):
+            return z.declare_publisher(key, encoding=MSGPACK_ENCODING,
+                                       congestion_control=zenoh.CongestionControl.DROP,
+                                       priority=priority_of(key))
+
+        pubs = {k: publisher(f"ifi/1234/{k}") for k in ("legacy", "extended", "status", "raw")}
+        frame_pubs = [(pubs[kind], frame, raw) for kind, frame, raw in samples]
+        raw_pub = pubs["raw"]
+        health_pub = publisher("ifi/gateway/bench/health")
+        decoder = None
+        if decoding:
+            import gc
+
+            from gateway.serve import Encoded, encoded_builder
+            from ifi_client.protocol.stream import StreamDecoder
+
+            decoder = StreamDecoder(build=encoded_builder(DEFAULT_BATTERY_SCALE))
+            gc.freeze()  # as serve does
         print("ready", flush=True)
+        n, pending = 0, 0
+        next_health = time.monotonic() + 1.0
         while True:
-            select.select([fd], [], [])
-            data = os.read(fd, 4096)
+            wait = next_health - time.monotonic()
+            if wait <= 0:
+                health_pub.put(health)
+                next_health += 1.0
+                continue
+            ready_fds, _, _ = select.select([fd], [], [], wait)
+            if not ready_fds:
+                continue
+            try:
+                data = os.read(fd, 4096)
+            except OSError:  # the bench closed the pty
+                break
             if not data:
                 break
-            pub.put(data + pad)
+            if decoder is not None:
+                for item in decoder.receive_data(data, time.time_ns()):
+                    if type(item) is Encoded:
+                        pubs[item.kind].put(item.frame)
+                        raw_pub.put(item.raw)
+                continue
+            pending += len(data)
+            while pending >= 26:  # whole packets, as written
+                pending -= 26
+                pub, frame, raw = frame_pubs[n % count]
+                pub.put(frame)
+                raw_pub.put(raw)
+                n += 1
 
 
 # -- the measurement ---------------------------------------------------------------------------
@@ -339,18 +431,24 @@ def measure_raw(count: int, rate: float, size: int) -> list[int]:
     return [got[i] - sent[i] for i in sent if i in got]
 
 
-def measure_pty_floor(count: int, rate: float, size: int) -> list[int]:
+def measure_bare(count: int, rate: float) -> list[int]:
+    """Through the bare loop (role_pub_bare) in the gateway's place to the same plain
+    subscriber as ``measure_plain``'s."""
+    from ifi_client.protocol.simulator import Simulator
+
+    sim = Simulator()
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
-    pub = spawn("pub-pty", os.ttyname(slave), str(port), str(size))
+    pub = spawn("pub-bare", os.ttyname(slave), str(port), str(count + WARMUP))
     try:
         ready(pub)
-        sub = spawn("sub-raw", str(port), str(count))
+        sub = subprocess.Popen([sys.executable, __file__, "sub-plain", str(port),
+                                str(count + WARMUP)], stdout=subprocess.PIPE, text=True,
+                               env=ENV)
         ready(sub)
         time.sleep(0.5)
-        sent = write_paced(master, [i.to_bytes(8, "little") + bytes(18) for i in range(count)],
-                           rate)
+        sent = write_paced(master, [sim.packet(i) for i in range(count + WARMUP)], rate)
         out, _ = sub.communicate(timeout=60)
         got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
     finally:
@@ -358,7 +456,7 @@ def measure_pty_floor(count: int, rate: float, size: int) -> list[int]:
         pub.wait(timeout=10)
         os.close(master)
         os.close(slave)
-    return [got[i] - sent[i] for i in sent if i in got]
+    return [got[i] - sent[i] for i in range(WARMUP, count + WARMUP) if i in got]
 
 
 #: RC frame orders a robot might send (``--orders``); the first is the simulator's own.
@@ -454,14 +552,14 @@ def run_orders(count: int, rate: float, runs: int) -> None:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] in ("sub-gateway", "sub-raw", "sub-plain", "pub-raw",
-                                             "pub-pty", "sub-all"):
+                                             "pub-bare", "sub-all"):
         role, *rest = sys.argv[1:]
         if role == "sub-all":
             role_sub_all(int(rest[0]))
         elif role == "sub-plain":
             role_sub_plain(int(rest[0]), int(rest[1]))
-        elif role == "pub-pty":
-            role_pub_pty(rest[0], int(rest[1]), int(rest[2]))
+        elif role == "pub-bare":
+            role_pub_bare(rest[0], int(rest[1]), int(rest[2]), rest[3:] == ["decoding"])
         elif role == "sub-gateway":
             role_sub_gateway(int(rest[0]), int(rest[1]))
         elif role == "sub-raw":
@@ -507,10 +605,9 @@ def main() -> None:
 
     paths: list[tuple[str, Callable[[], list[int]]]] = [
         (RAW, lambda: measure_raw(n, rate, size)),
-        ("pty read-and-put loop (the path's floor)", lambda: measure_pty_floor(n, rate, size)),
+        (BARE, lambda: measure_bare(n, rate)),
+        (PLAIN, lambda: measure_plain(n, rate)),
         ("gateway to the Python client's typed callback", gateway),
-        ("gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
-         "baseline's does: no check, no typed message)", lambda: measure_plain(n, rate)),
     ]
     if args.rust:
         paths.append(("gateway to the Rust client's typed callback",
@@ -547,6 +644,11 @@ def main() -> None:
             per_run = [m / r for m, r in zip(ms, medians[RAW], strict=True)]
             print(f"\n    ratio to raw Zenoh {ratio:.2f}x (medians over runs; run by run "
                   f"{min(per_run):.2f}-{max(per_run):.2f}x)", end="")
+        if name == PLAIN and len(ms) == len(medians[BARE]):
+            ratio = statistics.median(ms) / statistics.median(medians[BARE])
+            per_run = [m / b for m, b in zip(ms, medians[BARE], strict=True)]
+            print(f"\n    ratio to the bare loop {ratio:.2f}x (run by run "
+                  f"{min(per_run):.2f}-{max(per_run):.2f}x)", end="")
         print()
         if name.startswith("gateway to the Python client"):
             print(f"    of which the gateway's read returning -> the callback: median "
@@ -556,6 +658,10 @@ def main() -> None:
 
 
 RAW = "raw Zenoh between two processes (the baseline)"
+BARE = ("the bare loop in the gateway's place (reads the pty, puts what the gateway puts, made "
+        "ahead) to a plain Python subscriber (the engine's floor)")
+PLAIN = ("gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
+         "baseline's does: no check, no typed message)")
 
 
 def spread(values: list[float]) -> str:

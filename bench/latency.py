@@ -183,7 +183,7 @@ def bare_samples(count: int) -> list[tuple[str, bytes, bytes]]:
     nothing (the same sizes as the gateway's)."""
     from ifi_client.protocol import wire
     from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, frame_kind
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     sim = Simulator()
     t = time.time_ns()  # as many bytes as a receive time has
@@ -434,7 +434,7 @@ def measure_raw(count: int, rate: float, size: int) -> list[int]:
 def measure_bare(count: int, rate: float) -> list[int]:
     """Through the bare loop (role_pub_bare) in the gateway's place to the same plain
     subscriber as ``measure_plain``'s."""
-    from ifi_client.protocol.simulator import Simulator
+    from ifi_client.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()

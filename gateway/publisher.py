@@ -11,7 +11,8 @@ stalling the gateway, and everyone else is unaffected. Frames and raw packets go
 interactive priority, health and maps at data priority: ``priority_of`` is the one rule.
 They are not sent express: measured with ``bench/latency.py``, batching lets a frame and its
 raw twin share one write and was no slower (median 0.72-0.83 ms against 0.95-1.0 ms express).
-A queryable answers ``latest()`` queries from the same last values.
+A queryable answers ``latest()`` queries from the same last values, and a query with a time
+range (``?_time=[now(-2m)..]``) from the last minutes of every frame key (``history``).
 
 Per-team state is bounded: the keys of at most ``MAX_TEAMS`` teams are kept (publishers, their
 caches, the queryable's latest values); a team that has not been published for longest is
@@ -34,6 +35,7 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
+from gateway.history import History, TimeRangeError, parse_time_range
 from ifi_client.client.session import DIAGNOSE_EVERY_S, SessionOptions, describe, diagnose
 from ifi_client.protocol import keys
 from ifi_client.protocol.messages import MSGPACK_ENCODING
@@ -95,7 +97,7 @@ def _one_line(e: Exception) -> str:
 
 class Publisher:
     def __init__(self, options: SessionOptions, prefix: str, name: str,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, history: History | None = None) -> None:
         self.options = options
         self.prefix = prefix
         self.name = name
@@ -110,6 +112,7 @@ class Publisher:
         # (team, kind) -> (frame key, raw key, the frame's put, the raw's put): a packet's two
         # puts without building a key or looking a publisher up (put_packet)
         self._pairs: dict[tuple[int, str], tuple[str, str, Any, Any]] = {}
+        self.history = history  # what time-range queries are answered from; None: off
         self.teams_forgotten = 0
         self._lock = threading.Lock()  # declarations come from the reader and health threads
         self._token: Any = None
@@ -245,6 +248,8 @@ class Publisher:
         packet. After a team and kind's first packet, both puts go straight to their
         publishers: on a line where every packet meets cold caches, each line of Python a
         packet runs is time."""
+        if self.history is not None:
+            self.history.add(time.time_ns(), team, kind, frame, raw)
         pair = self._pairs.get((team, kind))
         if pair is None:
             self._first_packet(team, kind, frame, raw)
@@ -295,6 +300,8 @@ class Publisher:
             pubs = [self._pubs.pop(k) for k in keys_of if k in self._pubs]
         for k in keys_of:
             self._latest.pop(k, None)
+        if self.history is not None:
+            self.history.forget(team)
         for pub in pubs:
             try:
                 pub.undeclare()
@@ -332,9 +339,21 @@ class Publisher:
         return matched.is_set()
 
     def _on_query(self, query: zenoh.Query) -> None:
-        for key, payload in list(self._latest.items()):
-            if query.key_expr.intersects(key):
+        """Latest values, or with ``_time`` in the selector, the history in that range."""
+        try:
+            time_param = query.parameters.get("_time")
+            if time_param is not None and self.history is not None:
                 try:
-                    query.reply(key, payload, encoding=MSGPACK_ENCODING)
-                except zenoh.ZError:
+                    when = parse_time_range(time_param, time.time_ns())
+                except TimeRangeError as e:
+                    query.reply_err(str(e))
                     return
+                expr = query.key_expr
+                for key, payload in self.history.between(when, expr.intersects, self.prefix):
+                    query.reply(key, payload, encoding=MSGPACK_ENCODING)
+                return
+            for key, payload in list(self._latest.items()):
+                if query.key_expr.intersects(key):
+                    query.reply(key, payload, encoding=MSGPACK_ENCODING)
+        except zenoh.ZError:  # the querier went away, or the session is closing
+            return

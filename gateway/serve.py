@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 
-from gateway import __version__
+from gateway import __version__, history
 from gateway.publisher import MAX_TEAMS, Publisher, PublisherError
 from gateway.sources import (
     ReplaySource,
@@ -97,6 +97,16 @@ def _key_chunk(text: str) -> str:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _history_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value <= 86_400:
+        raise argparse.ArgumentTypeError(f"seconds from 0 to 86400, not {text!r}")
+    return value
+
+
 def _prefix(text: str) -> str:
     try:
         return keys.check_prefix(text)
@@ -138,6 +148,11 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--map", metavar="FILE",
                    help="the team's map (TOML: names, units, scales for its bytes), published "
                         "on <prefix>/<team>/map for every team seen")
+    p.add_argument("--history-seconds", type=_history_seconds, default=history.DEFAULT_SECONDS,
+                   metavar="S",
+                   help="keep the last S seconds of every frame key for time-range queries "
+                        f"(default {history.DEFAULT_SECONDS:.0f}; 0 turns it off; at most "
+                        f"{history.MAX_RATE} packets a second, about 20 kB a second at 40 Hz)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     p.add_argument("--confirm", action="store_true",
                    help="publish a packet only once the next one's marker confirms its boundary "
@@ -541,7 +556,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except (SessionConfigError, SourceError, MapError) as e:
         raise UsageError(str(e)) from None
     name = args.name or default_name(source)
-    publisher = Publisher(options, args.prefix, name, stop)
+    kept = history.History(args.history_seconds) if args.history_seconds > 0 else None
+    publisher = Publisher(options, args.prefix, name, stop, kept)
     try:
         publisher.open()
     except PublisherError as e:

@@ -43,6 +43,7 @@ from ifi_client.client.session import (
     one_line,
     open_session,
 )
+from ifi_client.errors import ArgumentError
 from ifi_client.protocol import keys
 from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
 from ifi_client.protocol.messages import Frame, Health, Message
@@ -87,6 +88,10 @@ def reply_session(reply: Any) -> str | None:
     """The id of the Zenoh session that sent a reply, or None."""
     rid = reply.replier_id
     return str(rid.zid) if rid is not None else None
+
+
+def _received_order(msg: Message) -> tuple[int, int]:
+    return msg.rx_time_ns, msg.seq  # type: ignore[union-attr]
 
 
 class Sources:
@@ -524,6 +529,57 @@ class Client:
                 sources.heard(parsed.team, session)
                 return msg
         return None
+
+    def history(self, frame: str, team: int, since: float = 300.0, until: float | None = None,
+                timeout: float = 10.0) -> list[Message]:
+        """What the gateway published for one frame kind (or ``raw``) of ``team`` from
+        ``since`` seconds ago until ``until`` seconds ago (None: now), oldest first, by a
+        query with Zenoh's ``_time`` range (the gateway's ``--history-seconds``, 5 minutes by
+        default, is as far back as it goes). Every reply is checked as ``latest()`` checks
+        one; those that fail are skipped. One gateway's history is returned: pinned, the
+        pinned gateway's; unpinned, the session the team's frames come from (``speaker``),
+        or before any frame, the session that answered most (the others counted as a
+        conflict). Sorted by receive time, then sequence number."""
+        if frame not in KINDS:
+            raise keys.KeyExprError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
+        for what, value in (("since", since), ("until", until)):
+            if value is not None and not (isinstance(value, (int, float))
+                                          and 0 <= value <= 1e7):
+                raise ArgumentError(f"{what} must be seconds ago from 0 to 1e7, not {value!r}")
+        if not isinstance(team, int) or isinstance(team, bool):
+            raise ArgumentError(f"team must be a team number, not {team!r}")
+        end = "" if until is None else f"now(-{until:.3f}s)"
+        key = self.key(frame, team)
+        selector = f"{key}?_time=[now(-{since:.3f}s)..{end}]"
+        sources = self.sources
+        by_session: dict[str | None, list[Message]] = {}
+        with _zenoh_errors(f"cannot query {key}"):
+            for reply in self.session.get(selector, timeout=timeout,
+                                          consolidation=_ALL_REPLIES):
+                if reply.ok is None:
+                    continue
+                parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
+                if not isinstance(parsed, FrameKey) or parsed.kind != frame \
+                        or parsed.team != team:
+                    continue
+                session = reply_session(reply)
+                if not sources.accept(session):
+                    continue
+                try:
+                    msg = decode_message(reply.ok.payload.to_bytes(), parsed.kind, parsed.team)
+                except MessageError:
+                    continue
+                by_session.setdefault(session, []).append(msg)
+        if not by_session:
+            return []
+        chosen = sources.speaker(team)
+        if chosen not in by_session:
+            chosen = max(by_session, key=lambda s: len(by_session[s]))
+        if len(by_session) > 1 and sources.pin is None:
+            sources.report(team, sorted(s for s in by_session if s is not None))
+        found = by_session[chosen]
+        found.sort(key=_received_order)
+        return found
 
     def _health_replies(self, name: str, timeout: float) -> Iterator[Health]:
         """Valid health replies for ``name`` (or ``*``), each under its own gateway's key."""

@@ -1,0 +1,102 @@
+"""History on open: a real gateway keeps the last minutes of every frame key and answers
+time-range queries with them; the Python client reads them back checked and in order."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+from gwutil import Collector, client, ep, free_port, serve_args, start_gateway, wait_for
+
+from ifi_client.protocol.messages import RawPacket, StatusFrame
+
+pytestmark = pytest.mark.e2e
+
+CAPTURES = Path(__file__).parent / "captures"
+CAPTURE = CAPTURES / "rc-frame-order-legacy-extended-legacy-status"
+
+
+def _expected() -> list[dict]:
+    lines = CAPTURE.with_suffix(".expected.jsonl").read_text().splitlines()
+    return [d for d in map(json.loads, lines) if "frame" in d]  # the last line: counters
+
+
+def _replaying(procs: list, tmp_path: Path, *extra: str) -> tuple[int, object]:
+    port = free_port()
+    start_gateway(procs, tmp_path, serve_args(
+        "--replay", str(CAPTURE.with_suffix(".bin")), "--speed", "max", *extra, port=port))
+    c = client(port)
+    got = Collector()
+    c.subscribe("raw", callback=got)  # the replay starts once a subscriber is there
+    last = _expected()[-1]["seq"]
+
+    def ended() -> bool:  # at --speed max a subscriber may drop samples: ask the gateway
+        m = c.latest("raw", 1234, timeout=1)
+        return m is not None and m.seq == last
+
+    wait_for(ended, 20, "the whole replay")
+    return port, c
+
+
+def test_a_late_client_gets_every_packet_of_the_last_minutes_at_once(procs, tmp_path) -> None:
+    expected = _expected()
+    _, late = _replaying(procs, tmp_path)
+    raws = late.history("raw", 1234, since=600)
+    assert [r.seq for r in raws] == [e["seq"] for e in expected]
+    assert all(isinstance(r, RawPacket) for r in raws)
+    assert [r.raw.hex() for r in raws] == [e["raw"] for e in expected]
+    status = late.history("status", 1234, since=600)
+    assert [s.seq for s in status] == [e["seq"] for e in expected if e["frame"] == "status"]
+    assert all(isinstance(s, StatusFrame) for s in status)
+    assert [s.rx_time_ns for s in status] == sorted(s.rx_time_ns for s in status)
+    # A range that ends before the replay began holds nothing; another team has nothing.
+    assert late.history("status", 1234, since=600, until=300) == []
+    assert late.history("status", 4000, since=600) == []
+
+
+def test_history_off_answers_the_latest_value_only(procs, tmp_path) -> None:
+    expected = _expected()
+    _, late = _replaying(procs, tmp_path, "--history-seconds", "0")
+    raws = late.history("raw", 1234, since=600)
+    assert [r.seq for r in raws] == [expected[-1]["seq"]]
+
+
+def test_a_pinned_client_takes_no_history_from_another_session(procs, tmp_path) -> None:
+    port, honest = _replaying(procs, tmp_path)
+    real = honest.history("status", 1234, since=600)
+    assert real
+    forged_payload = threading.Event()
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("timestamping/enabled", "true")
+    forger = zenoh.open(c)
+    payload = real[0].to_msgpack()  # a valid message: only its session gives it away
+
+    def answer(query: zenoh.Query) -> None:
+        for _ in range(50):
+            query.reply("ifi/1234/status", payload)
+        forged_payload.set()
+
+    q = forger.declare_queryable("ifi/1234/status", answer)
+    try:
+        pinned = client(port)
+        assert pinned.pin_gateway("test-gw", timeout=10)
+        got = pinned.history("status", 1234, since=600)
+        assert forged_payload.is_set()  # the forger was asked and answered
+        assert [m.seq for m in got] == [m.seq for m in real]
+        # Unpinned, the session the team's frames come from wins over the louder one.
+        unpinned = client(port)
+        frames = Collector()
+        unpinned.subscribe("status", 1234, callback=frames)  # history: the latest at once
+        wait_for(lambda: len(frames) >= 1, 10, "the latest status")
+        assert [m.seq for m in unpinned.history("status", 1234, since=600)] == \
+            [m.seq for m in real]
+        assert unpinned.sources.conflicts >= 1
+    finally:
+        q.undeclare()
+        forger.close()

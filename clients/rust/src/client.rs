@@ -896,6 +896,7 @@ pub struct Client {
     prefix: String,
     pin: Option<Arc<Pin>>,
     _pin_handles: Vec<Handle>,
+    conflicts: AtomicU64,
 }
 
 impl Client {
@@ -961,6 +962,7 @@ impl Client {
             prefix,
             pin: None,
             _pin_handles: Vec::new(),
+            conflicts: AtomicU64::new(0),
         };
         Ok((client, opts.gateway.clone()))
     }
@@ -1091,27 +1093,79 @@ impl Client {
 
     /// The team's map, as its gateway publishes it on `<prefix>/<team>/map` (`serve --map`),
     /// checked as hostile input (size, msgpack, every rule); None if no gateway answered.
+    ///
+    /// Any session may answer a query with a valid map, so a map counts only from the gateway
+    /// that publishes the team's frames, as Python's `Maps` rules: pinned, the pinned
+    /// gateway's session; unpinned, the session whose valid frame of the team is the newest
+    /// (before any frame is heard, the map of the only session that offers one). A map from
+    /// another session is refused and counted in [`conflicts`](Self::conflicts).
     pub async fn map(&self, team: u16) -> Result<Option<TeamMap>, Error> {
         let key = keys::map_key(&self.prefix, Some(team))?;
-        let replies = self
-            .session
-            .get(&key)
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(zerr("get"))?;
-        // The first valid answer: anyone may answer a query, so an invalid one is skipped.
-        while let Ok(reply) = replies.recv_async().await {
-            let replier = reply.replier_id().map(|id| id.zid().to_string());
-            if let Ok(sample) = reply.result() {
-                if !pinned_accept(&self.pin, replier) {
-                    continue;
-                }
-                if let Ok(map) = TeamMap::from_msgpack(&sample.payload().to_bytes()) {
-                    return Ok(Some(map));
-                }
+        let mut offered: Vec<(String, TeamMap)> = Vec::new();
+        for (session, key, payload) in self.replies(&key).await? {
+            let Some(session) = session else { continue };
+            if keys::parse_key(&self.prefix, &key) != Some(ParsedKey::Map { team }) {
+                continue;
+            }
+            if let Ok(map) = TeamMap::from_msgpack(&payload) {
+                offered.push((session, map));
             }
         }
-        Ok(None)
+        if self.pin.is_some() {
+            // Every reply left came from the pinned gateway's session.
+            return Ok(offered.into_iter().next().map(|(_, map)| map));
+        }
+        let speaker = self.speaker(team).await?;
+        let mut sessions: Vec<&str> = offered.iter().map(|(s, _)| s.as_str()).collect();
+        sessions.sort_unstable();
+        sessions.dedup();
+        let chosen = match &speaker {
+            Some(speaker) => sessions.iter().position(|s| s == speaker),
+            None if sessions.len() == 1 => Some(0),
+            None => None,
+        };
+        if sessions.len() > usize::from(chosen.is_some()) {
+            self.conflicts.fetch_add(1, Ordering::Relaxed);
+        }
+        let Some(chosen) = chosen.map(|i| sessions[i].to_string()) else {
+            return Ok(None);
+        };
+        Ok(offered
+            .into_iter()
+            .find(|(s, _)| *s == chosen)
+            .map(|(_, map)| map))
+    }
+
+    /// The session that speaks for `team` unpinned: the one whose valid frame or raw packet
+    /// of the team is the newest, or None if none answered.
+    async fn speaker(&self, team: u16) -> Result<Option<String>, Error> {
+        let key = keys::frame_key(&self.prefix, keys::ANY, Some(team))?;
+        let mut newest: Option<(u64, String)> = None;
+        for (session, key, payload) in self.replies(&key).await? {
+            let Some(session) = session else { continue };
+            let Some(ParsedKey::Frame { team: t, kind }) = keys::parse_key(&self.prefix, &key)
+            else {
+                continue;
+            };
+            let Ok(msg) = Message::from_msgpack_for_key(&payload, kind, Some(t), None) else {
+                continue;
+            };
+            let at = match &msg {
+                Message::Frame(f) => f.rx_time_ns(),
+                Message::Raw(r) => r.rx_time_ns,
+                _ => continue,
+            };
+            if newest.as_ref().is_none_or(|(t, _)| at > *t) {
+                newest = Some((at, session));
+            }
+        }
+        Ok(newest.map(|(_, s)| s))
+    }
+
+    /// Maps refused by [`map`](Self::map) unpinned because another session than the one that
+    /// publishes the team's frames offered them (a forged map, or two gateways for one team).
+    pub fn conflicts(&self) -> u64 {
+        self.conflicts.load(Ordering::Relaxed)
     }
 
     /// The latest health message of a gateway (`"*"` for any); invalid replies are skipped.
@@ -1128,27 +1182,11 @@ impl Client {
             .collect())
     }
 
-    /// Every valid reply, each checked against the key it came under. Zenoh's default
-    /// consolidation keeps one reply per key, so any session's answer could hide the
-    /// gateway's: take them all.
+    /// Every valid reply, each checked against the key it came under.
     async fn query(&self, key: &str, kind: Kind) -> Result<Vec<Message>, Error> {
-        let replies = self
-            .session
-            .get(key)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(zerr("get"))?;
         let mut out = Vec::new();
-        while let Ok(reply) = replies.recv_async().await {
-            let replier = reply.replier_id().map(|id| id.zid().to_string());
-            let Ok(sample) = reply.result() else { continue };
-            if !pinned_accept(&self.pin, replier) {
-                continue;
-            }
-            let key = sample.key_expr().as_str();
-            let payload = sample.payload().to_bytes();
-            let msg = match keys::parse_key(&self.prefix, key) {
+        for (_, key, payload) in self.replies(key).await? {
+            let msg = match keys::parse_key(&self.prefix, &key) {
                 Some(ParsedKey::Gateway { name, health: true }) if kind == Kind::Health => {
                     Message::from_msgpack_for_key(&payload, kind, None, Some(&name)).ok()
                 }
@@ -1158,6 +1196,33 @@ impl Client {
                 _ => None,
             };
             out.extend(msg);
+        }
+        Ok(out)
+    }
+
+    /// Every reply that got through the pin: the replier's session, the key and the payload.
+    /// Zenoh's default consolidation keeps one reply per key, so any session's answer could
+    /// hide the gateway's: take them all.
+    async fn replies(
+        &self,
+        selector: &str,
+    ) -> Result<Vec<(Option<String>, String, Vec<u8>)>, Error> {
+        let replies = self
+            .session
+            .get(selector)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(zerr("get"))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            let replier = reply.replier_id().map(|id| id.zid().to_string());
+            let Ok(sample) = reply.result() else { continue };
+            if !pinned_accept(&self.pin, replier.clone()) {
+                continue;
+            }
+            let key = sample.key_expr().as_str().to_string();
+            out.push((replier, key, sample.payload().to_bytes().into_owned()));
         }
         Ok(out)
     }

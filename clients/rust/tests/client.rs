@@ -14,7 +14,8 @@ use futures::StreamExt;
 use ifi_client::protocol::layout::{CTRL_A_OFFSET, CTRL_B_OFFSET, CTRL_C_OFFSET};
 use ifi_client::{
     decode_packet, hex_to_bytes, Client, ClientOptions, DecodeOptions, Error, Frame, FrameKind,
-    KeyError, Message, RawPacket, RecvTimeoutError, Source, StatusFrame, Topic, TryRecvError,
+    KeyError, Message, RawPacket, RecvTimeoutError, Source, StatusFrame, TeamMap, Topic,
+    TryRecvError,
 };
 use zenoh::{Session, Wait};
 use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig};
@@ -101,9 +102,14 @@ fn health() -> (String, Vec<u8>) {
 
 /// A team map's msgpack form, from the map vectors.
 fn team_map() -> Vec<u8> {
+    valid_map(0)
+}
+
+/// The msgpack form of the map vectors' `i`th valid map.
+fn valid_map(i: usize) -> Vec<u8> {
     let text = std::fs::read_to_string(vectors().join("map.json")).expect("map vectors");
     let doc: serde_json::Value = serde_json::from_str(&text).expect("JSON");
-    hex_to_bytes(doc["valid"][0]["msgpack"].as_str().expect("hex")).expect("hex")
+    hex_to_bytes(doc["valid"][i]["msgpack"].as_str().expect("hex")).expect("hex")
 }
 
 async fn publisher(s: &Session, key: String) -> AdvancedPublisher<'static> {
@@ -383,6 +389,68 @@ async fn pinned_to_a_gateway_the_client_refuses_another_sessions_samples() {
     assert_eq!(next, Some(genuine), "the pinned gateway's only");
     assert_eq!(sub.errors(), 0);
     assert_eq!(client.gateways().await.expect("gateways"), [name]);
+}
+
+/// Another session serves its own valid map of the team, from a cache and a queryable, as
+/// the gateway serves its own: `map` takes the gateway's, pinned and unpinned, and refuses
+/// the forged one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_map_is_refused_pinned_and_unpinned_and_the_gateways_is_taken() {
+    need!("schemas/vectors");
+    let mut net = net().await;
+    let (name, health) = health();
+    net.publish(format!("ifi/gateway/{name}/health"), health)
+        .await;
+    let forged = valid_map(2);
+    assert_ne!(forged, team_map(), "two maps told apart");
+    let genuine = TeamMap::from_msgpack(&team_map()).expect("a map");
+    let forger = session("client", net.port, true).await;
+    let key = format!("ifi/{TEAM}/map");
+    let cache = publisher(&forger, key.clone()).await;
+    cache.put(forged.clone()).await.expect("a put");
+    let (answer, answer_key) = (forged.clone(), key.clone());
+    let _forged_queryable = forger
+        .declare_queryable(&key)
+        .callback(move |query| {
+            let _ = query.reply(&answer_key, answer.clone()).wait();
+        })
+        .await
+        .expect("a queryable");
+
+    let unpinned = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+    for _ in 0..3 {
+        let conflicts = unpinned.conflicts();
+        let map = unpinned.map(TEAM).await.expect("a query");
+        assert_eq!(
+            map.as_ref(),
+            Some(&genuine),
+            "unpinned: the frames' session's map"
+        );
+        assert!(
+            unpinned.conflicts() > conflicts,
+            "the forged map is counted"
+        );
+    }
+
+    let opts = ClientOptions::client(&endpoint(net.port)).gateway(&name);
+    let pinned = Client::open(opts).await.expect("a client");
+    for _ in 0..3 {
+        let rejected = pinned.rejected();
+        let map = pinned.map(TEAM).await.expect("a query");
+        assert_eq!(map.as_ref(), Some(&genuine), "pinned: the gateway's map");
+        assert!(
+            pinned.rejected() > rejected,
+            "the forged map is refused by the pin"
+        );
+    }
+
+    // With no gateway's map to take, the forged one is still refused, not taken instead.
+    net.latest.lock().unwrap().remove(&key);
+    net._publishers.clear();
+    assert_eq!(unpinned.map(TEAM).await.expect("a query"), None);
+    assert_eq!(pinned.map(TEAM).await.expect("a query"), None);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,68 +1,20 @@
-//! The stream decoder's facade: [`StreamDecoder`] and its counters. Bytes go in through
-//! `receive_data` in whatever pieces a read returns; the hunt, the locked path, the mode proof
-//! and the buffer's accounting are the sibling modules' jobs.
+//! The stream decoder's facade: [`StreamDecoder`], made of one part per job, each its own
+//! state with its own code: the buffer and its accounting ([`buffer`](super::buffer)), the
+//! hunt and its phase proof ([`phase`](super::phase)), the layout ([`mode`](super::mode)) and
+//! the locked path ([`locked`](super::locked)). The parts know nothing of this facade: the
+//! arrows run one way, locked → mode → phase → buffer → events, and where a lower part's
+//! result leads to a higher part's work (a proven phase's packets to accept, bytes to trim)
+//! the facade makes the call.
 //!
 //! Python twin: `clients/python/ifi_client/protocol/stream/decoder.py`.
 
-use std::cell::{Cell, RefCell};
-use std::collections::HashMap;
+use crate::protocol::layout::{type_bits, Mode, Source, PACKET_SIZE as P};
 
-use crate::protocol::layout::{Mode, Source, DEFAULT_BATTERY_SCALE};
-
+use super::buffer::{Buffer, Stats, HEADER};
 use super::events::{Event, SyncLossReason};
-use super::mode::{Doubt, History, HOLD_NS};
-use super::phase::Run;
-use super::{Held, HEADER, NO_WATCH, P};
-
-/// What the decoder has counted since it was made (a reset keeps them).
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-#[non_exhaustive]
-pub struct Stats {
-    /// Bytes received.
-    pub bytes_in: u64,
-    /// Bytes that belong to no accepted packet.
-    pub bytes_discarded: u64,
-    /// Bytes that ended up in two accepted packets (one began inside a damaged one).
-    pub bytes_shared: u64,
-    /// OI packets emitted.
-    pub oi: u64,
-    /// Legacy frames emitted.
-    pub legacy: u64,
-    /// Extended frames emitted.
-    pub extended: u64,
-    /// Status frames emitted.
-    pub status: u64,
-    /// RC packets with the undefined frame-type pair.
-    pub undefined: u64,
-    /// Times sync was acquired.
-    pub locks: u64,
-    /// Times a lock was lost.
-    pub resyncs: u64,
-    /// Markers that did not prove a packet, and locks lost.
-    pub candidates_rejected: u64,
-    /// Locks on another team than the last.
-    pub team_changes: u64,
-    /// Layout changes (the jumper moved).
-    pub mode_changes: u64,
-    /// Episodes of rival phases the data never told apart.
-    pub phases_undecided: u64,
-    /// Packets published under a layout the stream turned out to have left: a jumper move's
-    /// first packets, as the holding rule says, and an alternation's before it showed.
-    pub layout_doubtful: u64,
-    /// OI packets published as OI inside a stream of alternating layouts.
-    pub alternating: u64,
-    /// Held packets decided by the timer or the end of the input.
-    pub held_given_up: u64,
-    /// Of those, dropped: not valid in the layout in force.
-    pub held_dropped: u64,
-}
-
-impl Stats {
-    /// Every packet emitted, of any type.
-    pub fn packets_total(&self) -> u64 {
-        self.oi + self.legacy + self.extended + self.status + self.undefined
-    }
-}
+use super::locked::Locked;
+use super::mode::{Detector, HOLD_NS};
+use super::phase::{Phase, BACKFILL_BYTES};
 
 /// The stream decoder: bytes in any pieces in, [`Event`]s out (see the [module](super)).
 ///
@@ -94,127 +46,38 @@ impl Stats {
 /// assert_eq!(decoder.stats().status, 3);
 /// ```
 pub struct StreamDecoder {
-    pub(super) stats: Stats,
-    pub(super) next_seq: u64,
-    pub(super) mode: Mode,
-    pub(super) confirm: bool,
-    pub(super) detected: Option<Source>,
-    pub(super) battery_scale: f64,
-    pub(super) team: Option<u16>,
-    /// The team and channel the user said to expect.
-    pub(super) hint_team: Option<u16>,
-    pub(super) hint_channel: Option<u8>,
-    /// How many phases the last `PhaseUndecided` found equally valid.
-    pub(super) undecided_rivals: usize,
-    pub(super) phase_undecided: bool,
-    pub(super) mode_changed_at: Option<u64>,
-    pub(super) buf: Vec<u8>,
-    pub(super) base: u64,
-    pub(super) pos: usize,
-    pub(super) acct: usize,
-    pub(super) locked: bool,
-    pub(super) last_start: i64,
-    pub(super) channel: u8,
-    pub(super) last_pn: u8,
-    pub(super) prev_team: Option<u16>,
-    pub(super) oi_type: Option<u8>,
-    /// Auto: something is held (see `doubt`).
-    pub(super) proving: bool,
-    /// What the held packets wait for.
-    pub(super) doubt: Doubt,
-    /// RC in force: the frame types since the last lock or layout decision.
-    pub(super) hist: History,
-    pub(super) held: Vec<Held>,
-    pub(super) pending: Option<(Vec<u8>, u64, u64)>,
-    pub(super) confirmed_end: u64,
-    pub(super) chunk_ends: Vec<(u64, u64)>,
-    pub(super) undecided_reported: bool,
-    pub(super) tied: usize,
-    pub(super) tied_cands: Vec<usize>,
-    pub(super) eof: bool,
-    /// The stream offset the buffer must reach before a hunt can decide anything the last one
-    /// did not (where its checks ran out of bytes); 0: hunt on any byte.
-    pub(super) hunt_at: u64,
-    /// During a hunt, the earliest index where a check ran out of bytes.
-    pub(super) watch: Cell<usize>,
-    /// Runs and packet-number steps checked while hunting, by stream offset; forgotten at
-    /// every lock and layout decision, which change the rules a run is checked by.
-    pub(super) runs: RefCell<HashMap<u64, Run>>,
-    pub(super) step_counts: RefCell<HashMap<u64, (usize, usize, usize)>>,
-    /// Tests: hunt on every read and check every run from its start, as before.
-    #[cfg(test)]
-    pub(super) afresh: bool,
+    buffer: Buffer,
+    phase: Phase,
+    det: Detector,
+    lock: Locked,
 }
 
 impl StreamDecoder {
     /// A decoder for a stream in `mode`, hunting for sync.
     pub fn new(mode: Mode) -> Self {
         StreamDecoder {
-            stats: Stats::default(),
-            next_seq: 0,
-            mode,
-            confirm: false,
-            detected: match mode {
-                Mode::Auto => None,
-                Mode::Rc => Some(Source::Rc),
-                Mode::Oi => Some(Source::Oi),
-            },
-            battery_scale: DEFAULT_BATTERY_SCALE,
-            team: None,
-            hint_team: None,
-            hint_channel: None,
-            undecided_rivals: 0,
-            phase_undecided: false,
-            mode_changed_at: None,
-            buf: Vec::new(),
-            base: 0,
-            pos: 0,
-            acct: 0,
-            locked: false,
-            last_start: -1,
-            channel: 0,
-            last_pn: 0,
-            prev_team: None,
-            oi_type: None,
-            proving: mode == Mode::Auto,
-            doubt: if mode == Mode::Auto {
-                Doubt::Proof
-            } else {
-                Doubt::None
-            },
-            hist: History::default(),
-            held: Vec::new(),
-            pending: None,
-            confirmed_end: 0,
-            chunk_ends: Vec::new(),
-            undecided_reported: false,
-            tied: 0,
-            tied_cands: Vec::new(),
-            eof: false,
-            hunt_at: 0,
-            watch: Cell::new(NO_WATCH),
-            runs: RefCell::default(),
-            step_counts: RefCell::default(),
-            #[cfg(test)]
-            afresh: false,
+            buffer: Buffer::new(),
+            phase: Phase::new(),
+            det: Detector::new(mode),
+            lock: Locked::default(),
         }
     }
 
     /// Volts per battery count for status frames (IFI's 15.64 / 256 by default).
     pub fn with_battery_scale(mut self, volts_per_count: f64) -> Self {
-        self.battery_scale = volts_per_count;
+        self.det.battery_scale = volts_per_count;
         self
     }
 
     /// Emit a packet only once its boundary is confirmed (files; one packet of latency).
     pub fn with_confirm(mut self, confirm: bool) -> Self {
-        self.confirm = confirm;
+        self.lock.confirm = confirm;
         self
     }
 
     /// Start numbering accepted packets at `seq` (a gateway that resumes a link's count).
     pub fn with_next_seq(mut self, seq: u64) -> Self {
-        self.next_seq = seq;
+        self.det.next_seq = seq;
         self
     }
 
@@ -227,7 +90,7 @@ impl StreamDecoder {
     /// If `team` is above 4095, the largest team a packet can carry.
     pub fn with_team(mut self, team: u16) -> Self {
         assert!(team <= 0xFFF, "team must be 0-4095, not {team}");
-        self.hint_team = Some(team);
+        self.phase.hint_team = Some(team);
         self
     }
 
@@ -238,65 +101,69 @@ impl StreamDecoder {
     /// If `channel` is above 63, the largest channel a packet can carry.
     pub fn with_channel(mut self, channel: u8) -> Self {
         assert!(channel <= 0x3F, "channel must be 0-63, not {channel}");
-        self.hint_channel = Some(channel);
+        self.phase.hint_channel = Some(channel);
         self
     }
 
     /// What the decoder has counted so far.
     pub fn stats(&self) -> &Stats {
-        &self.stats
+        &self.buffer.stats
     }
 
     /// The `seq` the next accepted packet gets.
     pub fn next_seq(&self) -> u64 {
-        self.next_seq
+        self.det.next_seq
     }
 
     /// The detected (or fixed) mode.
     pub fn detected(&self) -> Option<Source> {
-        self.detected
+        self.det.detected
     }
 
     /// Whether the decoder is in sync now.
     pub fn locked(&self) -> bool {
-        self.locked
+        self.lock.locked
     }
 
     /// The decoder's team once a lock has proven one.
     pub fn team(&self) -> Option<u16> {
-        self.team
+        self.phase.team
     }
 
     /// Rival phases are being compared past the usual length, or stayed tied.
     pub fn phase_undecided(&self) -> bool {
-        self.phase_undecided
+        self.phase.phase_undecided
     }
 
     /// How many phases the last [`Event::PhaseUndecided`] found equally valid (0: none yet).
     pub fn undecided_rivals(&self) -> usize {
-        self.undecided_rivals
+        self.phase.undecided_rivals
     }
 
     /// Stream offset of the first packet of the last layout change.
     pub fn mode_changed_at(&self) -> Option<u64> {
-        self.mode_changed_at
+        self.det.mode_changed_at
     }
 
     /// Bytes received but not yet accounted as framed or discarded.
     pub fn pending(&self) -> usize {
-        self.buf.len() - self.acct
+        self.buffer.pending()
     }
 
     /// Accepted packets not yet emitted (mode being proven, or boundary not yet confirmed).
     pub fn held(&self) -> usize {
-        self.held.len() + usize::from(self.pending.is_some())
+        self.det.held.len() + usize::from(self.lock.pending.is_some())
     }
 
     /// The caller's time (in the `rx_time_ns` clock) by which
     /// [`handle_timer`](Self::handle_timer) must be called, or None while nothing is held.
     pub fn timer(&self) -> Option<u64> {
-        let held = self.held.first().map(|h| h.1.saturating_add(HOLD_NS));
-        let pending = self.pending.as_ref().map(|p| p.1.saturating_add(HOLD_NS));
+        let held = self.det.held.first().map(|h| h.1.saturating_add(HOLD_NS));
+        let pending = self
+            .lock
+            .pending
+            .as_ref()
+            .map(|p| p.1.saturating_add(HOLD_NS));
         match (held, pending) {
             (Some(a), Some(b)) => Some(a.min(b)),
             (a, b) => a.or(b),
@@ -310,18 +177,22 @@ impl StreamDecoder {
     pub fn handle_timer(&mut self, now_ns: u64) -> Vec<Event> {
         let mut events = Vec::new();
         if self
+            .lock
             .pending
             .as_ref()
             .is_some_and(|p| p.1.saturating_add(HOLD_NS) <= now_ns)
         {
-            self.settle(false, &mut events); // nothing came to contradict its boundary
+            // Nothing came to contradict its boundary.
+            self.lock
+                .settle(&mut self.buffer, &mut self.det, false, &mut events);
         }
         if self
+            .det
             .held
             .first()
             .is_some_and(|h| h.1.saturating_add(HOLD_NS) <= now_ns)
         {
-            self.give_up_held(&mut events);
+            self.det.give_up_held(&mut self.buffer.stats, &mut events);
         }
         events
     }
@@ -332,16 +203,25 @@ impl StreamDecoder {
     /// hunting, the bytes up to where the last hunt's checks ran out (at most a packet); 1
     /// while the layout is still being proven. Waiting longer never loses a byte.
     pub fn bytes_wanted(&self) -> usize {
-        let have = self.base + self.buf.len() as u64;
-        if !self.locked {
-            return self.hunt_at.saturating_sub(have).clamp(1, P as u64) as usize;
+        let b = &self.buffer;
+        if !self.lock.locked {
+            return self
+                .phase
+                .hunt_at
+                .saturating_sub(b.end())
+                .clamp(1, P as u64) as usize;
         }
-        if self.proving {
+        if self.det.proving {
             return 1;
         }
-        let next = self.last_start + P as i64;
-        let end = next + if self.pending.is_some() { HEADER } else { P } as i64;
-        (end - self.buf.len() as i64).clamp(1, P as i64) as usize
+        let next = b.last_start + P as i64;
+        let end = next
+            + if self.lock.pending.is_some() {
+                HEADER
+            } else {
+                P
+            } as i64;
+        (end - b.buf.len() as i64).clamp(1, P as i64) as usize
     }
 
     /// Feed bytes that arrived at `rx_time_ns`.
@@ -350,10 +230,7 @@ impl StreamDecoder {
         if data.is_empty() {
             return events;
         }
-        self.buf.extend_from_slice(data);
-        self.stats.bytes_in += data.len() as u64;
-        self.chunk_ends
-            .push((self.base + self.buf.len() as u64, rx_time_ns));
+        self.buffer.append(data, rx_time_ns);
         self.process(&mut events, rx_time_ns);
         self.trim(&mut events);
         events
@@ -367,49 +244,116 @@ impl StreamDecoder {
     /// when fewer do, else as RC.
     pub fn end_of_stream(&mut self) -> Vec<Event> {
         let mut events = Vec::new();
-        self.eof = true;
-        let t = self.chunk_ends.last().map_or(0, |c| c.1);
+        self.phase.eof = true;
+        let t = self.buffer.chunk_ends.last().map_or(0, |c| c.1);
         self.process(&mut events, t);
-        self.eof = false;
-        if self.pending.is_some() {
-            self.settle(false, &mut events);
+        self.phase.eof = false;
+        if self.lock.pending.is_some() {
+            self.lock
+                .settle(&mut self.buffer, &mut self.det, false, &mut events);
         }
-        self.give_up_held(&mut events);
+        self.det.give_up_held(&mut self.buffer.stats, &mut events);
         // Nothing more is coming: drop what is left, and the lock with it, so bytes fed after
         // this start afresh instead of completing a packet that was already given up on.
         self.drop_buffer(&mut events);
-        self.locked = false;
+        self.lock.locked = false;
         events
     }
 
     /// Forget partial bytes and the lock (after a reconnect), keeping counters and `seq`.
     pub fn reset(&mut self) -> Vec<Event> {
         let mut events = Vec::new();
-        if self.locked {
-            self.lose_lock(&mut events, SyncLossReason::Reset);
+        if self.lock.locked {
+            self.lock.lose_lock(
+                &mut self.buffer,
+                &mut self.phase,
+                &mut events,
+                SyncLossReason::Reset,
+            );
         }
-        if self.pending.is_some() {
-            self.settle(false, &mut events);
+        if self.lock.pending.is_some() {
+            self.lock
+                .settle(&mut self.buffer, &mut self.det, false, &mut events);
         }
         self.drop_buffer(&mut events);
         events
     }
 
-    pub(super) fn process(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
+    fn process(&mut self, events: &mut Vec<Event>, rx_time_ns: u64) {
         loop {
-            if self.locked {
-                if self.confirm {
-                    self.run_locked_confirmed(events, rx_time_ns);
+            if self.lock.locked {
+                let (b, phase, det) = (&mut self.buffer, &mut self.phase, &mut self.det);
+                if self.lock.confirm {
+                    self.lock
+                        .run_locked_confirmed(b, phase, det, events, rx_time_ns);
                 } else {
-                    self.run_locked(events, rx_time_ns);
+                    self.lock.run_locked(b, phase, det, events, rx_time_ns);
                 }
-                if self.locked {
+                if self.lock.locked {
                     return;
                 }
-            } else if self.hunt_waits() || !self.hunt(events) {
+            } else if self.phase.hunt_waits(&self.buffer) {
                 return;
+            } else {
+                let rules = self.det.rules();
+                match self.phase.hunt(&mut self.buffer, rules, events) {
+                    Some((start, count)) => self.take_lock(start, count, events),
+                    None => return,
+                }
             }
         }
+    }
+
+    /// The phase at `start` is proven by `count` packets: lock on it, and accept the packets
+    /// stranded before it and its chain.
+    fn take_lock(&mut self, start: usize, count: usize, events: &mut Vec<Event>) {
+        let team = self.phase.lock(&mut self.buffer, start, count, events);
+        self.det.locked_on(type_bits(&self.buffer.buf, start));
+        self.lock.locked = true;
+        let stranded = self
+            .phase
+            .backfill(&self.buffer, self.det.rules(), start, team);
+        let chain = (0..count).map(|i| start + i * P);
+        for q in stranded.into_iter().chain(chain) {
+            let t = self.buffer.time_at(q + P);
+            let (b, phase, det) = (&mut self.buffer, &mut self.phase, &mut self.det);
+            self.lock.accept(b, phase, det, q, events, t);
+        }
+    }
+
+    /// Drop bytes no candidate can need, keeping the memory bound: a lock keeps the last
+    /// packet's tail, hunting what backfill may need.
+    fn trim(&mut self, events: &mut Vec<Event>) {
+        let b = &self.buffer;
+        let floor = b.last_start + 1;
+        let pos = b.pos as i64;
+        let keep = if self.lock.locked {
+            floor
+        } else {
+            floor.min(pos).max(pos - BACKFILL_BYTES as i64)
+        };
+        if keep <= 0 {
+            return;
+        }
+        let keep = keep as usize;
+        let base = b.base;
+        if self
+            .lock
+            .pending
+            .as_ref()
+            .is_some_and(|p| base + keep as u64 >= p.2 + P as u64)
+        {
+            // No packet can start inside it any more.
+            self.lock
+                .settle(&mut self.buffer, &mut self.det, false, events);
+        }
+        self.buffer.drop_front(keep, events);
+    }
+
+    fn drop_buffer(&mut self, events: &mut Vec<Event>) {
+        self.buffer.clear(events);
+        self.phase.hunt_at = 0;
+        self.phase.forget_runs();
     }
 }
 
@@ -419,10 +363,18 @@ mod tests {
     use crate::protocol::layout::{CTRL_A_OFFSET, CTRL_B_OFFSET, PACKET_NUMBER_OFFSET};
 
     fn state(d: &StreamDecoder) -> impl PartialEq + std::fmt::Debug {
+        let b = &d.buffer;
         (
-            d.buf.clone(),
-            (d.base, d.pos, d.acct, d.last_start, d.locked, d.next_seq),
-            (d.detected, d.team, d.phase_undecided, d.stats.clone()),
+            b.buf.clone(),
+            (
+                b.base,
+                b.pos,
+                b.acct,
+                b.last_start,
+                d.locked(),
+                d.next_seq(),
+            ),
+            (d.detected(), d.team(), d.phase_undecided(), b.stats.clone()),
         )
     }
 
@@ -446,7 +398,7 @@ mod tests {
             for mode in [Mode::Auto, Mode::Rc, Mode::Oi] {
                 let mut waits = StreamDecoder::new(mode);
                 let mut every = StreamDecoder::new(mode);
-                every.afresh = true;
+                every.phase.afresh = true;
                 let mut i = 0;
                 while i < data.len() {
                     seed = seed
@@ -525,9 +477,9 @@ mod tests {
             let mode = [Mode::Auto, Mode::Rc, Mode::Oi][next(3)];
             let mut remembering = StreamDecoder::new(mode);
             let mut afresh = StreamDecoder::new(mode);
-            afresh.afresh = true;
-            remembering.buf = buf.clone();
-            afresh.buf = buf.clone();
+            afresh.phase.afresh = true;
+            remembering.buffer.buf = buf.clone();
+            afresh.buffer.buf = buf.clone();
             let starts: Vec<usize> = (0..buf.len() - 1)
                 .filter(|&i| buf[i] == 0xFF && buf[i + 1] == 0xFF)
                 .collect();
@@ -535,12 +487,13 @@ mod tests {
                 let mut p = starts[next(starts.len())];
                 while p + P <= buf.len() && next(5) != 0 {
                     let limit = 1 + next(40);
-                    assert_eq!(
-                        remembering.valid_run(p, limit, false),
-                        afresh.valid_run(p, limit, false)
-                    );
+                    let run = |d: &StreamDecoder| {
+                        d.phase.valid_run(&d.buffer, d.det.rules(), p, limit, false)
+                    };
+                    assert_eq!(run(&remembering), run(&afresh));
                     let count = (1 + next(40)).min((buf.len() - p - 14) / P + 1);
-                    assert_eq!(remembering.steps(p, count), afresh.steps(p, count));
+                    let steps = |d: &StreamDecoder| d.phase.steps(&d.buffer, p, count);
+                    assert_eq!(steps(&remembering), steps(&afresh));
                     p += P;
                 }
             }

@@ -6,7 +6,7 @@
 use crate::protocol::layout::Source;
 use crate::protocol::messages::Frame;
 
-/// What [`receive_data`](super::StreamDecoder::receive_data) returns, in stream order.
+/// What the stream decoder's `receive_data` returns, in stream order.
 #[derive(Debug, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum Event {

@@ -86,42 +86,11 @@ mod mode;
 mod phase;
 #[cfg(test)]
 mod testing;
+#[cfg(test)]
+mod tests;
 
 pub use crate::protocol::layout::Mode;
-pub use decoder::{Stats, StreamDecoder};
+pub use buffer::Stats;
+pub use decoder::StreamDecoder;
 pub use events::{Event, SyncLossReason};
 pub use mode::HOLD_NS;
-
-use crate::protocol::layout::{CTRL_C_OFFSET, PACKET_SIZE};
-
-/// Packets that prove a lock on a familiar phase, or a first lock whose numbers count.
-const LOCK_PACKETS: usize = 3;
-/// Packets that prove another team's phase, and that rivals are ranked over at least.
-const RESOLVE_PACKETS: usize = 8;
-/// Packets that prove a phase whose numbers do not count.
-const LONG_PACKETS: usize = 16;
-/// How far tied rivals are compared before they stay undecided.
-const MAX_RIVAL_PACKETS: usize = 96;
-/// Packets of one frame type in a row that prove OI.
-const DETECT_PACKETS: usize = 6;
-/// Undecided packets held before RC is assumed.
-const MAX_HOLD: usize = 24;
-/// Where a rival marker may start after a proven one.
-const RIVAL_WINDOW: usize = 2 * PACKET_SIZE;
-/// What the buffer keeps behind a hunt, for backfill.
-const BACKFILL_BYTES: usize = LONG_PACKETS * PACKET_SIZE;
-/// The largest packet-number step that counts as counting.
-const MAX_PACKET_STEP: u8 = 8;
-/// The bytes up to CTRL_C: marker, team and channel.
-const HEADER: usize = CTRL_C_OFFSET + 1;
-/// The team and channel a phase of `FF` bytes reads.
-const FF_TEAM: u16 = 0xFFF;
-const FF_CHANNEL: u8 = 0x3F;
-const P: usize = PACKET_SIZE;
-/// No check of the hunt ran out of bytes.
-const NO_WATCH: usize = usize::MAX;
-/// Runs remembered while hunting; noise makes one per marker it holds.
-const MAX_RUNS_KNOWN: usize = 512;
-
-/// An accepted packet not yet emitted: (raw, rx time, stream offset).
-type Held = (Vec<u8>, u64, u64);

@@ -1,21 +1,44 @@
 //! Hunting for sync: the proof a phase needs before it is locked, the rival phases inside the
-//! rival window and how they are ranked, ties that stay undecided, and backfilling packets
-//! stranded between a lost lock and the next. Runs and packet-number steps checked while
-//! hunting are remembered by stream offset, so a hunt that waits for bytes does not check the
-//! same packets again on every read.
+//! rival window and how they are ranked, ties that stay undecided, and the packets stranded
+//! between a lost lock and the next. Runs and packet-number steps checked while hunting are
+//! remembered by stream offset, so a hunt that waits for bytes does not check the same
+//! packets again on every read. The hunt reads the buffer and the layout's rules it is given;
+//! what a proven phase leads to (accepting its packets) is the facade's to do.
 //!
 //! Python twin: `clients/python/ifi_client/protocol/stream/phase.py`.
 
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
+
 use crate::protocol::layout::{
     team_of, type_bits, Mode, Source, CTRL_B_OFFSET, CTRL_C_OFFSET, PACKET_NUMBER_OFFSET,
-    TYPE_UNDEFINED,
+    PACKET_SIZE as P, TYPE_UNDEFINED,
 };
 
-use super::buffer::find_sync;
-use super::decoder::StreamDecoder;
+use super::buffer::{find_sync, Buffer, HEADER};
 use super::events::Event;
-use super::mode::Doubt;
-use super::*;
+
+/// Packets that prove a lock on a familiar phase, or a first lock whose numbers count.
+pub(super) const LOCK_PACKETS: usize = 3;
+/// Packets that prove another team's phase, and that rivals are ranked over at least.
+const RESOLVE_PACKETS: usize = 8;
+/// Packets that prove a phase whose numbers do not count.
+const LONG_PACKETS: usize = 16;
+/// How far tied rivals are compared before they stay undecided.
+const MAX_RIVAL_PACKETS: usize = 96;
+/// Where a rival marker may start after a proven one.
+const RIVAL_WINDOW: usize = 2 * P;
+/// What the buffer keeps behind a hunt, for backfill.
+pub(super) const BACKFILL_BYTES: usize = LONG_PACKETS * P;
+/// The largest packet-number step that counts as counting.
+const MAX_PACKET_STEP: u8 = 8;
+/// The team and channel a phase of `FF` bytes reads.
+const FF_TEAM: u16 = 0xFFF;
+const FF_CHANNEL: u8 = 0x3F;
+/// No check of the hunt ran out of bytes.
+const NO_WATCH: usize = usize::MAX;
+/// Runs remembered while hunting; noise makes one per marker it holds.
+const MAX_RUNS_KNOWN: usize = 512;
 
 /// A run checked while hunting: packets checked, team, channel, first frame type, broken.
 pub(super) type Run = (usize, Option<u16>, u8, Option<u8>, bool);
@@ -27,7 +50,80 @@ pub(super) enum Resolved {
     Win(usize, usize),
 }
 
-impl StreamDecoder {
+/// What the layout in force allows a phase, as the mode part says: the fixed mode (RC never
+/// the undefined pair, OI one constant pair), OI's type, and the detected layout (rotating
+/// types rank a rival in RC).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Rules {
+    pub(super) mode: Mode,
+    pub(super) oi_type: Option<u8>,
+    pub(super) detected: Option<Source>,
+    /// How many layout decisions the mode part has made: runs checked under one decision's
+    /// rules are not valid under the next.
+    pub(super) decisions: u64,
+}
+
+/// The hunt's state: the proven team and channel, the user's hint, and what the hunt has
+/// checked and is waiting for.
+pub(super) struct Phase {
+    /// The proven team and channel.
+    pub(super) team: Option<u16>,
+    pub(super) channel: u8,
+    /// The team and channel the user said to expect.
+    pub(super) hint_team: Option<u16>,
+    pub(super) hint_channel: Option<u8>,
+    /// How many phases the last `PhaseUndecided` found equally valid.
+    pub(super) undecided_rivals: usize,
+    pub(super) phase_undecided: bool,
+    /// The last accepted packet's number: backfill's evidence for the FF team.
+    pub(super) last_pn: u8,
+    /// The team of the lock last lost, for backfill.
+    pub(super) prev_team: Option<u16>,
+    undecided_reported: bool,
+    tied: usize,
+    tied_cands: Vec<usize>,
+    pub(super) eof: bool,
+    /// The stream offset the buffer must reach before a hunt can decide anything the last one
+    /// did not (where its checks ran out of bytes); 0: hunt on any byte.
+    pub(super) hunt_at: u64,
+    /// During a hunt, the earliest index where a check ran out of bytes.
+    watch: Cell<usize>,
+    /// Runs and packet-number steps checked while hunting, by stream offset; forgotten at
+    /// every lock and layout decision, which change the rules a run is checked by.
+    runs: RefCell<HashMap<u64, Run>>,
+    step_counts: RefCell<HashMap<u64, (usize, usize, usize)>>,
+    /// The layout decision the remembered runs were checked under.
+    checked_under: u64,
+    /// Tests: hunt on every read and check every run from its start, as before.
+    #[cfg(test)]
+    pub(super) afresh: bool,
+}
+
+impl Phase {
+    pub(super) fn new() -> Self {
+        Phase {
+            team: None,
+            channel: 0,
+            hint_team: None,
+            hint_channel: None,
+            undecided_rivals: 0,
+            phase_undecided: false,
+            last_pn: 0,
+            prev_team: None,
+            undecided_reported: false,
+            tied: 0,
+            tied_cands: Vec::new(),
+            eof: false,
+            hunt_at: 0,
+            watch: Cell::new(NO_WATCH),
+            runs: RefCell::default(),
+            step_counts: RefCell::default(),
+            checked_under: 0,
+            #[cfg(test)]
+            afresh: false,
+        }
+    }
+
     pub(super) fn forget_runs(&self) {
         self.runs.borrow_mut().clear();
         self.step_counts.borrow_mut().clear();
@@ -35,96 +131,113 @@ impl StreamDecoder {
 
     /// The last hunt needed bytes that have not all come: hunting again now would redo
     /// every check it made and end the same way.
-    pub(super) fn hunt_waits(&self) -> bool {
+    pub(super) fn hunt_waits(&self, b: &Buffer) -> bool {
         #[cfg(test)]
         if self.afresh {
             return false;
         }
-        !self.eof && self.base + (self.buf.len() as u64) < self.hunt_at
+        !self.eof && b.end() < self.hunt_at
     }
 
     /// A hunt that ran out of bytes: note where the earliest of its checks can go on.
-    pub(super) fn wait_for_bytes(&mut self) -> bool {
+    fn wait_for_bytes(&mut self, b: &Buffer) -> Option<(usize, usize)> {
         let watch = self.watch.get();
         self.hunt_at = if watch == NO_WATCH {
             0
         } else {
-            self.base + watch as u64
+            b.base + watch as u64
         };
-        false
+        None
     }
 
-    pub(super) fn note_wait(&self, at: usize) {
+    fn note_wait(&self, at: usize) {
         if at < self.watch.get() {
             self.watch.set(at);
         }
     }
 
-    pub(super) fn reject(&mut self, p: usize) {
-        self.stats.candidates_rejected += 1;
-        self.pos = p + 1;
+    fn reject(b: &mut Buffer, p: usize) {
+        b.stats.candidates_rejected += 1;
+        b.pos = p + 1;
     }
 
-    pub(super) fn hunt(&mut self, events: &mut Vec<Event>) -> bool {
+    /// Look for a proven phase: where it starts and how many packets prove it, or None when
+    /// more bytes are needed.
+    pub(super) fn hunt(
+        &mut self,
+        b: &mut Buffer,
+        rules: Rules,
+        events: &mut Vec<Event>,
+    ) -> Option<(usize, usize)> {
+        if self.checked_under != rules.decisions {
+            self.checked_under = rules.decisions;
+            self.forget_runs();
+        }
         self.watch.set(NO_WATCH);
         loop {
-            let Some(p) = find_sync(&self.buf, self.pos, self.buf.len()) else {
-                self.pos = self.pos.max(self.buf.len().saturating_sub(1));
+            let Some(p) = find_sync(&b.buf, b.pos, b.buf.len()) else {
+                b.pos = b.pos.max(b.buf.len().saturating_sub(1));
                 self.hunt_at = 0; // the next byte may complete a marker
-                return false;
+                return None;
             };
-            self.pos = p;
-            let need = match self.proof(p) {
-                None => return self.wait_for_bytes(),
+            b.pos = p;
+            let need = match self.proof(b, rules, p) {
+                None => return self.wait_for_bytes(b),
                 Some(0) => {
-                    self.reject(p);
+                    Self::reject(b, p);
                     continue;
                 }
                 Some(c) => c,
             };
-            let (start, count) = match self.resolve(p, need) {
-                Resolved::Need => return self.wait_for_bytes(),
+            let (start, count) = match self.resolve(b, rules, p, need) {
+                Resolved::Need => return self.wait_for_bytes(b),
                 Resolved::Tie => {
                     if !self.undecided_reported {
                         self.undecided_reported = true;
-                        self.stats.phases_undecided += 1;
+                        b.stats.phases_undecided += 1;
                         self.undecided_rivals = self.tied;
                         events.push(Event::PhaseUndecided {
-                            offset: self.base + p as u64,
+                            offset: b.base + p as u64,
                             rivals: self.tied,
                         });
                     }
                     // Drop the tied phases one packet at a time.
-                    self.stats.candidates_rejected += 1;
-                    self.pos = p + P;
+                    b.stats.candidates_rejected += 1;
+                    b.pos = p + P;
                     continue;
                 }
                 Resolved::Win(s, c) => (s, c),
             };
             if start != p {
-                match self.proof(start) {
-                    None => return self.wait_for_bytes(),
+                match self.proof(b, rules, start) {
+                    None => return self.wait_for_bytes(b),
                     Some(0) => {
-                        self.reject(p);
+                        Self::reject(b, p);
                         continue;
                     }
                     Some(_) => {}
                 }
             }
             self.hunt_at = 0;
-            self.lock(start, count, events);
-            return true;
+            return Some((start, count));
         }
     }
 
     /// How many consistent packets follow from `p` (up to `limit`); None when still
     /// consistent but the buffer ends first (unless `partial` or at end of stream).
-    pub(super) fn valid_run(&self, p: usize, limit: usize, partial: bool) -> Option<usize> {
-        let b = &self.buf;
+    pub(super) fn valid_run(
+        &self,
+        buffer: &Buffer,
+        rules: Rules,
+        p: usize,
+        limit: usize,
+        partial: bool,
+    ) -> Option<usize> {
+        let b = &buffer.buf;
         let n = b.len();
         // A run checked before goes on from where it stopped; the same phase a packet earlier
         // (tied phases move on a packet at a time) is, past its first packet, this run.
-        let at = self.base + p as u64;
+        let at = buffer.base + p as u64;
         #[cfg(test)]
         if self.afresh {
             self.forget_runs();
@@ -180,11 +293,11 @@ impl StreamDecoder {
             }
             if ok {
                 let ft = type_bits(b, q);
-                if self.mode == Mode::Rc && ft == TYPE_UNDEFINED {
+                if rules.mode == Mode::Rc && ft == TYPE_UNDEFINED {
                     ok = false;
                 }
-                if self.mode == Mode::Oi {
-                    ok = ft == *first_type.get_or_insert(self.oi_type.unwrap_or(ft));
+                if rules.mode == Mode::Oi {
+                    ok = ft == *first_type.get_or_insert(rules.oi_type.unwrap_or(ft));
                 }
             }
             if !ok {
@@ -197,9 +310,9 @@ impl StreamDecoder {
     }
 
     /// Packet-number steps over `count` packets: exactly 1, and 1 to MAX_PACKET_STEP.
-    pub(super) fn steps(&self, p: usize, count: usize) -> (usize, usize) {
-        let b = &self.buf;
-        let at = self.base + p as u64;
+    pub(super) fn steps(&self, buffer: &Buffer, p: usize, count: usize) -> (usize, usize) {
+        let b = &buffer.buf;
+        let at = buffer.base + p as u64;
         #[cfg(test)]
         if self.afresh {
             self.forget_runs();
@@ -240,24 +353,24 @@ impl StreamDecoder {
         (ones, small)
     }
 
-    pub(super) fn familiar(&self, p: usize) -> bool {
-        let team = team_of(&self.buf, p);
-        let channel = self.buf[p + CTRL_C_OFFSET] & 0x3F;
+    fn familiar(&self, b: &Buffer, p: usize) -> bool {
+        let team = team_of(&b.buf, p);
+        let channel = b.buf[p + CTRL_C_OFFSET] & 0x3F;
         Some(team) == self.team
             && channel == self.channel
             && !(team == FF_TEAM && channel == FF_CHANNEL)
     }
 
     /// The chain that proves `p` (Some(0): it does not; None: need more bytes).
-    pub(super) fn proof(&self, p: usize) -> Option<usize> {
-        if p + HEADER > self.buf.len() {
+    fn proof(&self, b: &Buffer, rules: Rules, p: usize) -> Option<usize> {
+        if p + HEADER > b.buf.len() {
             self.note_wait(p + HEADER);
             return if self.eof { Some(0) } else { None };
         }
-        let team = team_of(&self.buf, p);
-        let suspect = team == FF_TEAM && self.buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL;
-        if self.familiar(p) {
-            let count = self.valid_run(p, LOCK_PACKETS, false)?;
+        let team = team_of(&b.buf, p);
+        let suspect = team == FF_TEAM && b.buf[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL;
+        if self.familiar(b, p) {
+            let count = self.valid_run(b, rules, p, LOCK_PACKETS, false)?;
             return Some(if count == LOCK_PACKETS {
                 LOCK_PACKETS
             } else {
@@ -265,60 +378,60 @@ impl StreamDecoder {
             });
         }
         if suspect || self.team.is_some_and(|t| t != team) {
-            let count = self.valid_run(p, RESOLVE_PACKETS, false)?;
-            if count == RESOLVE_PACKETS && self.steps(p, count).1 >= RESOLVE_PACKETS - 2 {
+            let count = self.valid_run(b, rules, p, RESOLVE_PACKETS, false)?;
+            if count == RESOLVE_PACKETS && self.steps(b, p, count).1 >= RESOLVE_PACKETS - 2 {
                 return Some(RESOLVE_PACKETS);
             }
             if suspect || count < RESOLVE_PACKETS {
                 return Some(0);
             }
         } else {
-            let count = self.valid_run(p, LOCK_PACKETS, false)?;
+            let count = self.valid_run(b, rules, p, LOCK_PACKETS, false)?;
             if count < LOCK_PACKETS {
                 return Some(0);
             }
-            if self.steps(p, count).1 == LOCK_PACKETS - 1 {
+            if self.steps(b, p, count).1 == LOCK_PACKETS - 1 {
                 return Some(LOCK_PACKETS);
             }
         }
-        let count = self.valid_run(p, LONG_PACKETS, false)?;
+        let count = self.valid_run(b, rules, p, LONG_PACKETS, false)?;
         if count < LONG_PACKETS {
             return Some(0);
         }
-        if self.team.is_some_and(|t| t != team) && self.familiar_within(p) {
+        if self.team.is_some_and(|t| t != team) && self.familiar_within(b, rules, p) {
             return Some(0);
         }
         Some(LONG_PACKETS)
     }
 
     /// Whether a chain of the proven team and channel starts inside the LONG_PACKETS after `p`.
-    pub(super) fn familiar_within(&self, p: usize) -> bool {
+    fn familiar_within(&self, b: &Buffer, rules: Rules, p: usize) -> bool {
         let end = p + LONG_PACKETS * P;
-        let mut q = find_sync(&self.buf, p + 1, end);
+        let mut q = find_sync(&b.buf, p + 1, end);
         while let Some(r) = q {
-            if r + HEADER > self.buf.len() {
+            if r + HEADER > b.buf.len() {
                 self.note_wait(r + HEADER);
-            } else if self.familiar(r)
-                && self.valid_run(r, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
+            } else if self.familiar(b, r)
+                && self.valid_run(b, rules, r, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
             {
                 return true;
             }
-            q = find_sync(&self.buf, r + 1, end);
+            q = find_sync(&b.buf, r + 1, end);
         }
         false
     }
 
     /// Whether the packet at `p` carries the team (and channel) the user said to expect.
-    fn hinted(&self, p: usize) -> bool {
-        Some(team_of(&self.buf, p)) == self.hint_team
+    fn hinted(&self, b: &Buffer, p: usize) -> bool {
+        Some(team_of(&b.buf, p)) == self.hint_team
             && self
                 .hint_channel
-                .is_none_or(|c| self.buf[p + CTRL_C_OFFSET] & 0x3F == c)
+                .is_none_or(|c| b.buf[p + CTRL_C_OFFSET] & 0x3F == c)
     }
 
-    pub(super) fn score(&self, p: usize, count: usize) -> Score {
-        let b = &self.buf;
-        let kinds = if self.detected == Some(Source::Rc) {
+    fn score(&self, buffer: &Buffer, rules: Rules, p: usize, count: usize) -> Score {
+        let b = &buffer.buf;
+        let kinds = if rules.detected == Some(Source::Rc) {
             let mut seen = [false; 4];
             for i in 0..count {
                 seen[type_bits(b, p + i * P) as usize] = true;
@@ -329,8 +442,8 @@ impl StreamDecoder {
         };
         let suspect = team_of(b, p) == FF_TEAM && b[p + CTRL_C_OFFSET] & 0x3F == FF_CHANNEL;
         (
-            self.familiar(p),
-            self.steps(p, count).0,
+            self.familiar(buffer, p),
+            self.steps(buffer, p, count).0,
             count,
             kinds,
             !suspect,
@@ -338,39 +451,39 @@ impl StreamDecoder {
     }
 
     /// `p` is proven; pick between it and any rival phase within two packets.
-    pub(super) fn resolve(&mut self, p: usize, need: usize) -> Resolved {
+    fn resolve(&mut self, b: &Buffer, rules: Rules, p: usize, need: usize) -> Resolved {
         let end = p + RIVAL_WINDOW;
-        if end + 1 > self.buf.len() {
+        if end + 1 > b.buf.len() {
             // A rival may yet start in the window: look again at each byte.
-            self.note_wait(self.buf.len() + 1);
+            self.note_wait(b.buf.len() + 1);
         }
         let mut cands = vec![p];
-        let mut q = find_sync(&self.buf, p + 1, end + 1);
+        let mut q = find_sync(&b.buf, p + 1, end + 1);
         while let Some(r) = q.filter(|r| *r < end) {
             if (r - p) % P != 0 {
-                match self.valid_run(r, LOCK_PACKETS, false) {
+                match self.valid_run(b, rules, r, LOCK_PACKETS, false) {
                     None => return Resolved::Need,
                     Some(c) if c == LOCK_PACKETS => cands.push(r),
                     Some(_) => {}
                 }
             }
-            q = find_sync(&self.buf, r + 1, end + 1);
+            q = find_sync(&b.buf, r + 1, end + 1);
         }
         if cands.len() == 1 {
             return Resolved::Win(p, need);
         }
         if self.hint_team.is_some() {
             // The user said which team to expect: rivals whose teams differ are decided now.
-            let mut hinted = cands.iter().filter(|&&c| self.hinted(c));
+            let mut hinted = cands.iter().filter(|&&c| self.hinted(b, c));
             if let (Some(&h), None) = (hinted.next(), hinted.next()) {
                 return Resolved::Win(h, if h == p { need } else { LOCK_PACKETS });
             }
         }
-        let mut best = self.compare(&cands, RESOLVE_PACKETS.max(need));
+        let mut best = self.compare(b, rules, &cands, RESOLVE_PACKETS.max(need));
         if matches!(best, Resolved::Tie) {
             self.phase_undecided = true;
             let tied = std::mem::take(&mut self.tied_cands);
-            best = self.compare(&tied, MAX_RIVAL_PACKETS);
+            best = self.compare(b, rules, &tied, MAX_RIVAL_PACKETS);
             if matches!(best, Resolved::Tie) {
                 self.tied = tied.len();
                 return Resolved::Tie;
@@ -382,21 +495,21 @@ impl StreamDecoder {
         best
     }
 
-    pub(super) fn compare(&mut self, cands: &[usize], limit: usize) -> Resolved {
+    fn compare(&mut self, b: &Buffer, rules: Rules, cands: &[usize], limit: usize) -> Resolved {
         let mut limit = limit;
         if self.eof {
             let last = *cands.last().unwrap_or(&0);
-            limit = limit.min(self.buf.len().saturating_sub(last) / P);
+            limit = limit.min(b.buf.len().saturating_sub(last) / P);
         }
         let mut finished: Vec<(Score, usize)> = Vec::new();
         let mut still_open: Vec<(Score, usize)> = Vec::new();
         for &cand in cands {
-            match self.valid_run(cand, limit, false) {
+            match self.valid_run(b, rules, cand, limit, false) {
                 None => {
-                    let partial = self.valid_run(cand, limit, true).unwrap_or(0);
-                    still_open.push((self.score(cand, partial), cand));
+                    let partial = self.valid_run(b, rules, cand, limit, true).unwrap_or(0);
+                    still_open.push((self.score(b, rules, cand, partial), cand));
                 }
-                Some(count) => finished.push((self.score(cand, count), cand)),
+                Some(count) => finished.push((self.score(b, rules, cand, count), cand)),
             }
         }
         if !still_open.is_empty() {
@@ -427,15 +540,23 @@ impl StreamDecoder {
         Resolved::Win(finished[best].1, finished[best].0 .2)
     }
 
-    pub(super) fn lock(&mut self, start: usize, count: usize, events: &mut Vec<Event>) {
-        let team = team_of(&self.buf, start);
+    /// The phase at `start` is proven by `count` packets: take its team and channel. Returns
+    /// the team.
+    pub(super) fn lock(
+        &mut self,
+        b: &mut Buffer,
+        start: usize,
+        count: usize,
+        events: &mut Vec<Event>,
+    ) -> u16 {
+        let team = team_of(&b.buf, start);
         if let Some(old) = self.team.filter(|t| *t != team) {
-            self.stats.team_changes += 1;
+            b.stats.team_changes += 1;
             events.push(Event::TeamChanged { old, new: team });
         }
         self.team = Some(team);
-        self.channel = self.buf[start + CTRL_C_OFFSET] & 0x3F;
-        self.stats.locks += 1;
+        self.channel = b.buf[start + CTRL_C_OFFSET] & 0x3F;
+        b.stats.locks += 1;
         self.forget_runs();
         self.phase_undecided = false;
         self.undecided_reported = false;
@@ -443,58 +564,51 @@ impl StreamDecoder {
             team,
             packets: count,
         });
-        if self.mode == Mode::Oi && self.oi_type.is_none() {
-            self.oi_type = Some(type_bits(&self.buf, start));
-        }
-        self.hist.restart(); // packets were lost: the pattern of types starts again
-        if self.mode == Mode::Auto {
-            // The jumper may have moved while the lock was lost: what is held joins the proof.
-            self.proving = true;
-            self.doubt = Doubt::Proof;
-        }
-        self.locked = true;
-        self.backfill(start, team, events);
-        for i in 0..count {
-            let q = start + i * P;
-            let t = self.time_at(q + P);
-            self.accept(q, events, t);
-        }
+        team
     }
 
-    /// Recover packets stranded between the lost lock and the new one.
-    pub(super) fn backfill(&mut self, start: usize, team: u16, events: &mut Vec<Event>) {
+    /// The packets stranded between the lost lock and the new one at `start`, to accept
+    /// before the new lock's chain.
+    pub(super) fn backfill(
+        &self,
+        buffer: &Buffer,
+        rules: Rules,
+        start: usize,
+        team: u16,
+    ) -> Vec<usize> {
+        let mut found = Vec::new();
         if self.prev_team.is_some_and(|t| t != team) || start < P {
-            return;
+            return found;
         }
+        let b = &buffer.buf;
         // The FF phase's team must also carry a packet number between the two locks' numbers.
         let suspect = team == FF_TEAM && self.channel == FF_CHANNEL;
         let mut lo_pn = self.last_pn;
-        let mut span = self.buf[start + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
+        let mut span = b[start + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
         if suspect && !(self.prev_team == Some(team) && (2..=2 * MAX_PACKET_STEP).contains(&span)) {
-            return;
+            return found;
         }
         let limit = start - P + 2;
-        let mut q = find_sync(&self.buf, (self.last_start + 1).max(0) as usize, limit);
+        let mut q = find_sync(b, (buffer.last_start + 1).max(0) as usize, limit);
         while let Some(c) = q.filter(|c| *c + P <= start) {
-            let b = &self.buf;
             let ft = type_bits(b, c);
             let step = b[c + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
             if team_of(b, c) == team
                 && b[c + CTRL_C_OFFSET] & 0x3F == self.channel
-                && !(self.mode == Mode::Rc && ft == TYPE_UNDEFINED)
-                && !(self.mode == Mode::Oi && Some(ft) != self.oi_type)
+                && !(rules.mode == Mode::Rc && ft == TYPE_UNDEFINED)
+                && !(rules.mode == Mode::Oi && Some(ft) != rules.oi_type)
                 && !(suspect && !(0 < step && step < span))
             {
                 if suspect {
                     lo_pn = b[c + PACKET_NUMBER_OFFSET];
                     span -= step;
                 }
-                let t = self.time_at(c + P);
-                self.accept(c, events, t);
-                q = find_sync(&self.buf, c + P, limit);
+                found.push(c);
+                q = find_sync(b, c + P, limit);
             } else {
-                q = find_sync(&self.buf, c + 1, limit);
+                q = find_sync(b, c + 1, limit);
             }
         }
+        found
     }
 }

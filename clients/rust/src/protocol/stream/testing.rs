@@ -2,10 +2,10 @@
 //! 1234, channel 7) with their packet number set, the orders of frames the Python tests try,
 //! and the byte accounting every test checks.
 
-use crate::protocol::layout::PACKET_NUMBER_OFFSET;
+use crate::protocol::layout::{PACKET_NUMBER_OFFSET, PACKET_SIZE as P};
 use crate::protocol::messages::Frame;
 
-use super::{Event, StreamDecoder, P};
+use super::{Event, StreamDecoder};
 
 /// `Simulator(order=(kind,)).packet(0)` and `Simulator(source="oi").packet(0)`.
 const LEGACY: &str = "ffffb4004a00b4044ad27f07bc0000c5f2d77f997fffff007f04";

@@ -559,8 +559,41 @@ def key_cases() -> None:
           "(null: not one of the prefix's keys)", cases)
 
 
+def fields_doc() -> dict[str, Any]:
+    """``fields.json``: each kind's flat field list (``fields.FIELDS``), and the flat values of
+    a few frame vectors (the first two of each kind, and a frame with breakers tripped)."""
+    from ifi_client.protocol import fields as flat
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, bytes):
+            return v.hex()
+        return list(v) if isinstance(v, tuple) else v
+
+    cases = []
+    for kind in flat.FIELDS:
+        doc = json.loads((OUT / f"{kind}.json").read_text())
+        picked = doc["cases"][:2] + [c for c in doc["cases"]
+                                     if c["message"].get("breakers_tripped")][:1]
+        for c in picked:
+            frame = decode_packet(bytes.fromhex(c["raw"]), kind == "oi", c["seq"],
+                                  c["rx_time_ns"])
+            assert frame is not None, c["name"]
+            cases.append({"name": c["name"], "vector": f"{kind}.json", "kind": kind,
+                          "raw": c["raw"], "seq": c["seq"], "rx_time_ns": c["rx_time_ns"],
+                          "values": [plain(v) for v in flat.values(frame)]})
+    return {"description": "each frame kind's flat field list ([path, NetworkTables type]) "
+                           "and the flat values of a few frame vectors, in that order",
+            "fields": {k: [list(f) for f in fs] for k, fs in flat.FIELDS.items()},
+            "values": cases}
+
+
+def fields_vectors() -> None:
+    (OUT / "fields.json").write_text(json.dumps(fields_doc(), indent=1) + "\n")
+
+
 def main() -> None:
     frames()
+    fields_vectors()
     raw_and_health()
     streams()
     invalid()

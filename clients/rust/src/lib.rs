@@ -45,10 +45,13 @@
 //!
 //! # Modules
 //!
-//! [`protocol`] holds everything without Zenoh: [`layout`](protocol::layout) (offsets and bit
-//! tables), [`messages`] (types and codecs), [`packet`](protocol::packet),
-//! [`validate`](protocol::validate), [`keys`], [`names`] (the team's map of names for its bytes),
-//! [`recording`](protocol::recording) and [`stream`]. `client` (the feature of that name) holds the Zenoh session.
+//! [`protocol`] holds everything without Zenoh, in modules named as the Python client's:
+//! [`layout`](protocol::layout) (offsets and bit tables), [`messages`] (types),
+//! [`packet`](protocol::packet) (the decoder), [`wire`](protocol::wire) (the msgpack the
+//! gateway publishes), [`validate`](protocol::validate), [`keys`],
+//! [`fields`](protocol::fields) (flat typed field lists), [`names`] (the team's map of names
+//! for its bytes), [`recording`](protocol::recording) and [`stream`]. `client` (the feature of
+//! that name) holds the Zenoh session.
 //!
 //! # Features
 //!
@@ -80,6 +83,7 @@ pub use protocol::messages::{
 pub use protocol::names::{self, MapError, NamedValue, TeamMap};
 pub use protocol::packet::{decode_packet, DecodeOptions, PacketError};
 pub use protocol::stream::{self, Event, Stats, StreamDecoder, SyncLossReason};
+pub use protocol::wire::{encode_frame, encode_packet, encode_raw};
 
 /// `<repository>/<rel>` for the unit tests, or None (said on stderr) when the crate is not
 /// inside the ifi-gateway repository (a packaged copy); inside it a missing path fails.

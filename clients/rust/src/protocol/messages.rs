@@ -2,7 +2,8 @@
 //! order, so `rmp_serde::to_vec_named` writes the same bytes as the Python gateway, and the
 //! JSON form (`raw` as lowercase hex) that `ifi-watch --json` and the vectors use. Integers are
 //! encoded in their smallest msgpack form by both sides, floats as float64, `raw` as bin.
-//! Checking a received payload is [`crate::protocol::validate`]'s job, above this module.
+//! Writing that msgpack is [`crate::protocol::wire`]'s job, and checking a received payload
+//! [`crate::protocol::validate`]'s, both above this module.
 //!
 //! Python twin: `clients/python/ifi_client/protocol/messages.py`.
 
@@ -646,11 +647,6 @@ impl Frame {
         for_each_frame!(self, f => { f.seq = seq; f.rx_time_ns = rx_time_ns; })
     }
 
-    /// The canonical msgpack encoding (a map with string keys).
-    pub fn to_msgpack(&self) -> Vec<u8> {
-        for_each_frame!(self, f => encode(f))
-    }
-
     /// The message as JSON, `raw` as lowercase hex, as `ifi-watch --json` prints it.
     pub fn to_json(&self) -> serde_json::Value {
         for_each_frame!(self, f => json_with_hex_raw(f))
@@ -658,15 +654,6 @@ impl Frame {
 }
 
 impl Message {
-    /// The canonical msgpack encoding (a map with string keys), as the gateway publishes it.
-    pub fn to_msgpack(&self) -> Vec<u8> {
-        match self {
-            Message::Frame(f) => f.to_msgpack(),
-            Message::Raw(r) => encode(r),
-            Message::Health(h) => encode(h),
-        }
-    }
-
     /// The message as JSON, `raw` as lowercase hex, as `ifi-watch --json` prints it.
     pub fn to_json(&self) -> serde_json::Value {
         match self {
@@ -810,11 +797,6 @@ impl TryFrom<Message> for Health {
             }),
         }
     }
-}
-
-pub(crate) fn encode<T: Serialize>(value: &T) -> Vec<u8> {
-    // Serializing these plain structs into a Vec cannot fail.
-    rmp_serde::to_vec_named(value).expect("msgpack encoding of a message")
 }
 
 /// How deep a payload may nest before it is refused (messages need 3; maps of `extra` 4).

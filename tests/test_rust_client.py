@@ -15,6 +15,7 @@ import os
 import random
 import shutil
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -160,6 +161,52 @@ def test_rust_latest_gateways_and_health_against_the_python_gateway(examples: Pa
             py = c.latest("status", 1357)
             assert py is not None and abs(py.seq - st["seq"]) <= 30  # both recent: 38 a second
             assert rust("--latest", "status", "--team", "999") is None
+    finally:
+        gw.stop()
+
+
+def _gateway_keeps_history() -> bool:
+    """Whether this checkout's gateway has ``serve --history-seconds``."""
+    p = subprocess.run([sys.executable, "-m", "gateway", "serve", "--help"],
+                       capture_output=True, text=True, timeout=60)
+    return "--history-seconds" in p.stdout
+
+
+def test_rust_history_reads_what_the_python_gateway_kept(examples: Path,
+                                                         tmp_path: Path) -> None:
+    if not _gateway_keeps_history():
+        pytest.skip("this gateway has no serve --history-seconds yet")
+    port = free_port()
+    gw = GatewayProc(["--simulate", "--team", "1357", "--no-multicast", "--name", "rs-hist",
+                      "--listen", ep(port), "--history-seconds", "60"], tmp_path / "gw.log")
+    try:
+        with client(port) as c:
+            wait_for(lambda: "rs-hist" in c.gateways(timeout=0.5), what="gateway")
+
+            def rust(since: str = "60") -> list[dict]:
+                p = subprocess.run([str(examples / "watch"), "--mode", "client", "--connect",
+                                    ep(port), "--no-multicast", "--history", "status",
+                                    "--team", "1357", "--since", since],
+                                   capture_output=True, text=True, timeout=60)
+                assert p.returncode == 0, p.stderr
+                out = json.loads(p.stdout)
+                assert isinstance(out, list)
+                return out
+
+            wait_for(lambda: len(rust()) >= 40, timeout=60, what="40 status frames kept")
+            # Nothing ages out of 60 s in this test: what Python reads first, Rust reads after
+            # it as the start of its own list, field for field.
+            python = [json_dict(f) for f in c.history("status", 1357, since=60.0)]
+            frames = rust()
+            assert len(python) >= 40 and len(frames) >= len(python)
+            assert frames[:len(python)] == python
+            assert [(f["rx_time_ns"], f["seq"]) for f in frames] == sorted(
+                (f["rx_time_ns"], f["seq"]) for f in frames)
+            assert len({f["seq"] for f in frames}) == len(frames)
+            assert {(f["frame"], f["team"]) for f in frames} == {("status", 1357)}
+            recent = rust("1")
+            assert len(recent) < len(frames)
+            assert all(f["seq"] > frames[0]["seq"] for f in recent)
     finally:
         gw.stop()
 

@@ -9,6 +9,8 @@
 //!     --gateways                  the names of the gateways alive now
 //!     --health NAME               a gateway's latest health message
 //!     --latest KIND --team N      the current value of a frame kind
+//!     --history KIND --team N [--since S]   the gateway's frames of the last S seconds
+//!                                 (default 300), oldest first, as one JSON array
 //!
 //! In client mode a router that is not up yet is waited for (said once on stderr), as the
 //! Python tools do; Ctrl-C before `--count` messages arrived exits 130. Every bad argument is
@@ -23,7 +25,8 @@ use ifi_client::{Client, ClientOptions, Error, FrameKind, Message, SessionMode, 
 const USAGE: &str = "\
 usage: watch [--mode peer|client|router] [--connect EP]... [--listen EP]... [--no-multicast]
              [--zenoh-config FILE] [--prefix P] [--team N|*] [--frames KIND] [--count N]
-             [--no-history] [--gateways | --health NAME | --latest KIND --team N]
+             [--no-history] [--gateways | --health NAME | --latest KIND --team N
+             | --history KIND --team N [--since S]]
 
 Prints ifi-gateway messages as JSON lines (the Rust twin of `ifi-watch --json`).
   --frames KIND   oi, legacy, extended, status, raw or * (every frame kind; default)
@@ -32,6 +35,8 @@ Prints ifi-gateway messages as JSON lines (the Rust twin of `ifi-watch --json`).
   --gateways      print the names of the gateways alive now, then exit
   --health NAME   print a gateway's latest health message, then exit
   --latest KIND   print the current value of a frame kind for --team, then exit
+  --history KIND  print the gateway's frames of that kind for --team over the last --since
+                  seconds (default 300), oldest first, as one JSON array, then exit
 In client mode it waits for its router to come up, and says so once.";
 
 const EXIT_USAGE: u8 = 2;
@@ -43,6 +48,7 @@ struct Args {
     topic: Topic,
     count: u64,
     history: bool,
+    since: Duration,
     query: Option<Query>,
 }
 
@@ -50,6 +56,7 @@ enum Query {
     Gateways,
     Health(String),
     Latest(FrameKind),
+    History(FrameKind),
 }
 
 /// The arguments, `Ok(None)` for `--help`, or one line naming the bad value.
@@ -60,6 +67,7 @@ fn parse() -> Result<Option<Args>, String> {
         topic: Topic::AnyFrame,
         count: 0,
         history: true,
+        since: Duration::from_secs(300),
         query: None,
     };
     let mut it = std::env::args().skip(1);
@@ -117,6 +125,22 @@ fn parse() -> Result<Option<Args>, String> {
                 ))?;
                 a.query = Some(Query::Latest(kind));
             }
+            "--history" => {
+                let v = value("--history")?;
+                let kind = FrameKind::parse(&v).ok_or(format!(
+                    "--history must be oi, legacy, extended or status, not {v:?}"
+                ))?;
+                a.query = Some(Query::History(kind));
+            }
+            "--since" => {
+                let v = value("--since")?;
+                let s: f64 = v
+                    .parse()
+                    .ok()
+                    .filter(|s: &f64| s.is_finite() && *s >= 0.0)
+                    .ok_or(format!("--since must be seconds, 0 or more, not {v:?}"))?;
+                a.since = Duration::from_secs_f64(s);
+            }
             other => return Err(format!("unrecognized argument {other} (see --help)")),
         }
     }
@@ -126,6 +150,9 @@ fn parse() -> Result<Option<Args>, String> {
     }
     if matches!(a.query, Some(Query::Latest(_))) && a.team.is_none() {
         return Err("--latest needs --team N".into());
+    }
+    if matches!(a.query, Some(Query::History(_))) && a.team.is_none() {
+        return Err("--history needs --team N".into());
     }
     Ok(Some(a))
 }
@@ -225,6 +252,10 @@ pub async fn main() -> ExitCode {
                 .latest(kind, args.team.unwrap_or_default())
                 .await
                 .map(|m| m.map_or(serde_json::Value::Null, |m| m.to_json())),
+            Query::History(kind) => client
+                .history(kind, args.team.unwrap_or_default(), args.since)
+                .await
+                .map(|frames| frames.iter().map(|f| f.to_json()).collect()),
         };
         let _ = client.close().await;
         return match out {

@@ -1,5 +1,6 @@
 //! A Zenoh session to one or more gateways: typed subscriptions, queries of the latest values,
-//! health and the team's map, and the list of gateways alive.
+//! the last minutes a gateway kept (`history`), health and the team's map, and the list of
+//! gateways alive.
 //!
 //! A subscription names the type it delivers: [`StatusFrame`] (or any other frame type),
 //! [`Frame`] for every frame kind, [`RawPacket`] for the raw packets, or [`Message`] with a
@@ -53,6 +54,8 @@ use crate::protocol::names::TeamMap;
 
 const QUEUE: usize = 1024;
 const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
+/// A history query's replies: minutes of frames, one reply each.
+const HISTORY_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long `open` waits to hear the gateway it is pinned to.
 const PIN_WAIT: Duration = Duration::from_secs(2);
 
@@ -1091,6 +1094,30 @@ impl Client {
         Ok(replies.into_iter().find_map(|m| Frame::try_from(m).ok()))
     }
 
+    /// What the gateway kept of a frame kind for a team over the last `since` (its
+    /// `serve --history-seconds`, 5 minutes by default), oldest first: every stored frame, by
+    /// a query with Zenoh's time range (`<key>?_time=[now(-since)..]`). Each reply is checked
+    /// as [`latest`](Self::latest) checks its own (the key, every rule, the pin); the frames are
+    /// sorted by `(rx_time_ns, seq)`. Empty if no gateway answered or none keeps history.
+    pub async fn history(
+        &self,
+        kind: FrameKind,
+        team: u16,
+        since: Duration,
+    ) -> Result<Vec<Frame>, Error> {
+        let key = keys::frame_key(&self.prefix, kind.as_str(), Some(team))?;
+        let selector = time_selector(&key, since);
+        let replies = self
+            .query_for(&selector, Kind::Frame(kind), HISTORY_TIMEOUT)
+            .await?;
+        let mut frames: Vec<Frame> = replies
+            .into_iter()
+            .filter_map(|m| Frame::try_from(m).ok())
+            .collect();
+        frames.sort_by_key(|f| (f.rx_time_ns(), f.seq()));
+        Ok(frames)
+    }
+
     /// The team's map, as its gateway publishes it on `<prefix>/<team>/map` (`serve --map`),
     /// checked as hostile input (size, msgpack, every rule); None if no gateway answered.
     ///
@@ -1102,7 +1129,7 @@ impl Client {
     pub async fn map(&self, team: u16) -> Result<Option<TeamMap>, Error> {
         let key = keys::map_key(&self.prefix, Some(team))?;
         let mut offered: Vec<(String, TeamMap)> = Vec::new();
-        for (session, key, payload) in self.replies(&key).await? {
+        for (session, key, payload) in self.replies(&key, QUERY_TIMEOUT).await? {
             let Some(session) = session else { continue };
             if keys::parse_key(&self.prefix, &key) != Some(ParsedKey::Map { team }) {
                 continue;
@@ -1141,7 +1168,7 @@ impl Client {
     async fn speaker(&self, team: u16) -> Result<Option<String>, Error> {
         let key = keys::frame_key(&self.prefix, keys::ANY, Some(team))?;
         let mut newest: Option<(u64, String)> = None;
-        for (session, key, payload) in self.replies(&key).await? {
+        for (session, key, payload) in self.replies(&key, QUERY_TIMEOUT).await? {
             let Some(session) = session else { continue };
             let Some(ParsedKey::Frame { team: t, kind }) = keys::parse_key(&self.prefix, &key)
             else {
@@ -1184,8 +1211,17 @@ impl Client {
 
     /// Every valid reply, each checked against the key it came under.
     async fn query(&self, key: &str, kind: Kind) -> Result<Vec<Message>, Error> {
+        self.query_for(key, kind, QUERY_TIMEOUT).await
+    }
+
+    async fn query_for(
+        &self,
+        selector: &str,
+        kind: Kind,
+        timeout: Duration,
+    ) -> Result<Vec<Message>, Error> {
         let mut out = Vec::new();
-        for (_, key, payload) in self.replies(key).await? {
+        for (_, key, payload) in self.replies(selector, timeout).await? {
             let msg = match keys::parse_key(&self.prefix, &key) {
                 Some(ParsedKey::Gateway { name, health: true }) if kind == Kind::Health => {
                     Message::from_msgpack_for_key(&payload, kind, None, Some(&name)).ok()
@@ -1206,12 +1242,13 @@ impl Client {
     async fn replies(
         &self,
         selector: &str,
+        timeout: Duration,
     ) -> Result<Vec<(Option<String>, String, Vec<u8>)>, Error> {
         let replies = self
             .session
             .get(selector)
             .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(QUERY_TIMEOUT)
+            .timeout(timeout)
             .await
             .map_err(zerr("get"))?;
         let mut out = Vec::new();
@@ -1266,6 +1303,13 @@ impl Client {
     pub async fn close(self) -> Result<(), Error> {
         self.session.close().await.map_err(zerr("close"))
     }
+}
+
+/// `key` with Zenoh's time range parameter for the last `since`, in whole milliseconds (at
+/// least one, so a zero `since` still names a range): `<key>?_time=[now(-120000ms)..]`.
+fn time_selector(key: &str, since: Duration) -> String {
+    let ms = since.as_millis().max(1);
+    format!("{key}?_time=[now(-{ms}ms)..]")
 }
 
 fn on_pinned_health(pin: &Arc<Pin>, heard: &Arc<Heard>) -> impl Fn(Sample) + Send + Sync {
@@ -1333,6 +1377,28 @@ mod tests {
         assert_eq!("router".parse::<SessionMode>(), Ok(SessionMode::Router));
         assert_eq!("*".parse::<Topic>(), Ok(Topic::AnyFrame));
         assert_eq!(Topic::Raw.to_string(), "raw");
+    }
+
+    #[test]
+    fn a_history_query_names_the_range_in_milliseconds() {
+        let key = "ifi/1234/status";
+        assert_eq!(
+            time_selector(key, Duration::from_secs(120)),
+            "ifi/1234/status?_time=[now(-120000ms)..]"
+        );
+        assert_eq!(
+            time_selector(key, Duration::from_micros(2500)),
+            "ifi/1234/status?_time=[now(-2ms)..]"
+        );
+        assert_eq!(
+            time_selector(key, Duration::ZERO),
+            "ifi/1234/status?_time=[now(-1ms)..]"
+        );
+        // Zenoh reads it back as the key and the parameter the gateway looks for.
+        let selector = zenoh::query::Selector::try_from(time_selector(key, Duration::from_secs(5)))
+            .expect("a selector");
+        assert_eq!(selector.key_expr().as_str(), key);
+        assert_eq!(selector.parameters().get("_time"), Some("[now(-5000ms)..]"));
     }
 
     #[test]

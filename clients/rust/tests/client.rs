@@ -453,6 +453,66 @@ async fn a_forged_map_is_refused_pinned_and_unpinned_and_the_gateways_is_taken()
     assert_eq!(pinned.map(TEAM).await.expect("a query"), None);
 }
 
+/// A stand-in for the gateway's history: a queryable that answers a query with a `_time`
+/// range with every frame it keeps (out of order, with another team's frame and a payload
+/// that is no frame among them), and one without with the latest only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn history_returns_every_valid_frame_in_range_oldest_first() {
+    need!("schemas/vectors");
+    let net = net().await;
+    const OTHER: u16 = 321;
+    let key = format!("ifi/{OTHER}/legacy");
+    let kept: Vec<Frame> = [5, 3, 4]
+        .into_iter()
+        .map(|seq| frame(FrameKind::Legacy, OTHER, seq))
+        .collect();
+    let mut answers: Vec<Vec<u8>> = kept.iter().map(Frame::to_msgpack).collect();
+    answers.push(frame(FrameKind::Legacy, 99, 6).to_msgpack());
+    answers.push(b"not a frame".to_vec());
+    let ranges = Arc::new(Mutex::new(Vec::new()));
+    let (seen, answer_key) = (ranges.clone(), key.clone());
+    let _history = net
+        .gateway
+        .declare_queryable(&key)
+        .callback(move |query| {
+            let range = query.parameters().get("_time").map(str::to_string);
+            let replies = if range.is_some() {
+                &answers[..]
+            } else {
+                &answers[..1]
+            };
+            seen.lock().unwrap().push(range);
+            for payload in replies {
+                let _ = query.reply(&answer_key, payload.clone()).wait();
+            }
+        })
+        .await
+        .expect("a queryable");
+    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+
+    let got = client
+        .history(FrameKind::Legacy, OTHER, Duration::from_secs(60))
+        .await
+        .expect("a query");
+    let mut want = kept.clone();
+    want.sort_by_key(Frame::seq);
+    assert_eq!(got, want, "every valid frame, oldest first");
+    assert_eq!(
+        ranges.lock().unwrap().as_slice(),
+        [Some("[now(-60000ms)..]".to_string())]
+    );
+
+    // Without a range the same queryable answers the latest only, as the gateway does.
+    let latest = client
+        .latest(FrameKind::Legacy, OTHER)
+        .await
+        .expect("a query");
+    assert_eq!(latest, Some(kept[0].clone()));
+    assert_eq!(ranges.lock().unwrap().last(), Some(&None));
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn typed_subscriptions_receive_every_way_and_check_their_team() {
     need!("schemas/vectors");

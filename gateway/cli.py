@@ -46,7 +46,8 @@ def _faults(text: str) -> Faults:
 #: ``cmd_<name>``), imported only when the command line names them or help lists them all:
 #: a file's decode loads neither Zenoh nor pyserial (serve's).
 COMMAND_MODULES = {"serve": "gateway.serve", "inspect": "gateway.inspect",
-                   "capture": "gateway.capture_cmd", "router": "gateway.router"}
+                   "capture": "gateway.capture_cmd", "router": "gateway.router",
+                   "replay-control": "gateway.control"}
 COMMANDS = ("decode", "simulate", *COMMAND_MODULES)
 
 
@@ -105,7 +106,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     for name, module in COMMAND_MODULES.items():
         if command in (None, name):
-            getattr(import_module(module), f"add_{name}_parser")(sub)
+            getattr(import_module(module), f"add_{name.replace('-', '_')}_parser")(sub)
     return parser
 
 
@@ -228,7 +229,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_decode(args)
         if args.command == "simulate":
             return cmd_simulate(args)
-        return getattr(import_module(COMMAND_MODULES[args.command]), f"cmd_{args.command}")(args)
+        command = args.command.replace("-", "_")
+        return getattr(import_module(COMMAND_MODULES[args.command]), f"cmd_{command}")(args)
 
     return run("ifi-gateway", dispatch)
 

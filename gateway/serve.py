@@ -24,8 +24,10 @@ from typing import Any, NamedTuple
 import zenoh
 
 from gateway import __version__
+from gateway.control import Controller
 from gateway.publisher import MAX_TEAMS, Publisher, PublisherError
 from gateway.sources import (
+    Jumped,
     ReplaySource,
     SerialSource,
     SimulatorSource,
@@ -43,8 +45,9 @@ from ifi_client.protocol import keys, wire
 from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, SourceMode
 from ifi_client.protocol.messages import Event, Health, RawPacket
 from ifi_client.protocol.names import MapError, TeamMap, load_map
-from ifi_client.protocol.recording import RecordingWriter, Reset
+from ifi_client.protocol.recording import RESET, RecordingWriter, Reset
 from ifi_client.protocol.stream import (
+    HOLD_NS,
     SOURCES,
     AlternationDetected,
     PhaseUndecided,
@@ -124,6 +127,9 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--speed", type=_speed, default=1.0, metavar="X|max",
                    help="replay speed factor, or max for as fast as possible")
     p.add_argument("--loop", action="store_true", help="replay forever")
+    p.add_argument("--control", action="store_true",
+                   help="with --replay: take pause, resume, step, seek and speed commands on "
+                        "<prefix>/gateway/<name>/control (ifi-gateway replay-control)")
     p.add_argument("--exit-at-end", action="store_true",
                    help="exit when a replay ends (default: keep serving the last values)")
     p.add_argument("--prefix", type=_prefix, default=keys.DEFAULT_PREFIX,
@@ -172,6 +178,7 @@ def encoded_builder(battery_scale: float) -> Any:
 class Gateway:
     team_map: TeamMap | None = None  # serve --map: published for every team seen, again and
     # again (MAP_EVERY_S), and soon after someone else puts another map on its key
+    controller: Controller | None = None  # the control key's queryable (gateway/control.py)
 
     def __init__(self, source: Source, decoder: StreamDecoder, publisher: Publisher,
                  recorder: RecordingWriter | None, stop: threading.Event,
@@ -224,13 +231,25 @@ class Gateway:
             self._ended = True
             self._handle(self.decoder.end_of_stream())
             if self.decoder.stats.packets_total == 0:
+                scanned = (self.source.bytes_scanned if isinstance(self.source, ReplaySource)
+                           else self.bytes_read)
                 log.error("%s: no packet in it (%d bytes, none decoded): nothing to serve; "
                           "ifi-gateway inspect FILE says what it holds", self.source.name,
-                          self.bytes_read)
+                          scanned)
                 self.exit_code = 1
                 self.stop.set()
             return
-        if isinstance(data, Reset):
+        if isinstance(data, Jumped):
+            # A seek: every read is one whole packet, so no bytes straddle the jump; what the
+            # decoder holds is decided now, and a lock is kept (the next packet out is the
+            # one sought, at once), while a hunt's partial chain is dropped with a reset.
+            self._ended = False
+            if self.recorder is not None:
+                self._record(t, RESET)
+            items = self.decoder.handle_timer(time.time_ns() + HOLD_NS)
+            if not self.decoder.locked:
+                items += self.decoder.reset()
+        elif isinstance(data, Reset):
             if self.recorder is not None:
                 self._record(t, data)
             items = self.decoder.reset()
@@ -420,6 +439,7 @@ class Gateway:
             phase_undecided=self.decoder.phase_undecided,
             serial_low_latency=self.source.low_latency.flag,
             latency_timer_ms=self.source.low_latency.timer_ms,
+            replay=self.controller.state() if self.controller is not None else None,
         )
 
     def publish_health(self, min_gap_s: float = 0.0) -> None:
@@ -436,6 +456,8 @@ class Gateway:
 
     def run_health(self) -> None:
         while True:
+            if self.controller is not None:  # once the session is open
+                self.controller.declare(self.publisher.session)
             self.publish_health()
             self._due_maps()
             if self.stop.wait(1.0):
@@ -484,7 +506,8 @@ def _make_source(args: argparse.Namespace, stop: threading.Event) -> Source:
         channel = 7 if args.channel is None else args.channel
         return SimulatorSource(Simulator(source=mode, team=team, channel=channel), stop)
     if args.replay:
-        return ReplaySource(args.replay, args.speed, args.loop, stop)
+        return ReplaySource(args.replay, args.speed, args.loop, stop, source=args.source,
+                            team=args.team, channel=args.channel, confirm=args.confirm)
     return SerialSource(args.serial, args.baud, stop)
 
 
@@ -537,6 +560,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         options = options_from_args(args, timestamping=True)
         options.to_config()  # a broken config is a start-up error, before anything opens
         team_map = load_map(args.map) if args.map else None  # whole, or not at all
+        if args.control and not args.replay:
+            raise UsageError("--control takes commands for a replay: give --replay FILE")
         source = _make_source(args, stop)
     except (SessionConfigError, SourceError, MapError) as e:
         raise UsageError(str(e)) from None
@@ -554,9 +579,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
                             battery_scale=args.battery_scale,
                             build=encoded_builder(args.battery_scale),
                             team=args.team, channel=args.channel)
-    decoder.confirm = args.confirm
+    # A replay's packets were found by the indexing decoder (with --confirm, if given); the
+    # live one, fed whole packets, need not wait for each boundary, so a step is at once.
+    decoder.confirm = args.confirm and not args.replay
     gw = Gateway(source, decoder, publisher, recorder, stop, args.exit_at_end)
     gw.team_map = team_map
+    controller = Controller(source, keys.control_key(args.prefix, name), args.control)
+    gw.controller = controller
 
     _stop_on_signals(stop)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
@@ -579,6 +608,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     health.join(timeout=0.5)
     gw.close_recording()
     source.close()
+    controller.close()
     publisher.close()
     log.info("stopped")
     if reader.is_alive():  # a read stuck in a driver must not keep the process alive

@@ -9,15 +9,18 @@ fix (permission denied, a port another program holds) raises ``SourceError`` at 
 
 from __future__ import annotations
 
+import bisect
 import errno
 import logging
+import math
 import os
 import select
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from array import array
 from enum import Enum
+from typing import Any
 
 import serial
 
@@ -38,6 +41,7 @@ from ifi_client.protocol.recording import (
     capture_files,
     read_chunks,
 )
+from ifi_client.protocol.stream import StreamDecoder, UndefinedFrameReceived
 from ifi_client.simulator import PACKET_PERIOD_S, Simulator
 
 log = logging.getLogger("ifi-gateway")
@@ -308,12 +312,54 @@ class SimulatorSource(Source):
         return time.time_ns(), packet
 
 
+class Jumped:
+    """``ReplaySource.read``'s word that a seek moved the position: what the decoder holds is
+    decided now, so nothing from before the jump is published after it."""
+
+
+JUMPED = Jumped()
+
+#: Packets a replay indexes at most (34 bytes each: about 14 hours at 40 Hz in 70 MB).
+MAX_REPLAY_PACKETS = 2_000_000
+MAX_GAP_S = 10.0  # a longer silence in a recording is replayed as this long
+#: Bounds on what a command may ask (``speed``, ``step``).
+MIN_SPEED, MAX_SPEED = 0.01, 100.0
+
+
+class ReplayRefused(Exception):
+    """A command the replay cannot carry out; the text says why, in one line."""
+
+
+class PlayState(str, Enum):
+    """Health's ``replay.state``."""
+
+    PLAYING = "playing"
+    PAUSED = "paused"
+    ENDED = "ended"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class ReplaySource(Source):
-    """A recording or raw capture, paced as recorded (``speed`` times faster; 0 = at once).
-    Raw captures have no times: they are paced at one packet per controller loop."""
+    """A recording or raw capture, replayed packet by packet, as recorded (``speed`` times
+    faster; 0 = at once); raw captures have no times and go at one packet per controller loop.
+
+    The file is indexed when the source opens: a decoder with the gateway's settings (mode,
+    team hint, ``confirm``) runs over it once and keeps each packet it accepts (its 26 bytes
+    and its recorded time, 34 bytes a packet; an hour indexes in a fraction of a second).
+    Each read then returns one whole packet, so a position is a packet index, a pause or a
+    step falls between packets, and a seek cannot glue half a packet to another: the noise
+    the recording holds was the first decoder's to drop. Damage is logged once, at indexing.
+
+    ``pause``, ``resume``, ``step``, ``seek_packet``, ``seek_seconds`` and ``set_speed`` may be
+    called from any thread (a command's); ``read`` from the reader's alone.
+    """
 
     def __init__(self, path: str, speed: float = 1.0, loop: bool = False,
-                 stop: threading.Event | None = None) -> None:
+                 stop: threading.Event | None = None, source: str = "auto",
+                 team: int | None = None, channel: int | None = None,
+                 confirm: bool = False) -> None:
         self.name = f"replay:{path}"
         self.path = path
         self.speed = speed
@@ -324,67 +370,220 @@ class ReplaySource(Source):
                 pass
         except (CaptureError, OSError) as e:
             raise SourceError(str(e)) from None
-        self._items = self._iter()
-        self._origin: float | None = None  # set on the first read, after any start-up wait
-        self._first_t: int | None = None
-        self._n = 0
+        self.bytes_scanned = 0
+        self._raw = bytearray()
+        self._times = array("q")  # recorded ns; 0 throughout for a raw capture
+        self._resets: set[int] = set()  # packets the source was reopened before, in the file
+        self._index(StreamDecoder(source=source, team=team, channel=channel, confirm=confirm,
+                                  build=_keep))
+        self.length = len(self._times)
+        self._timed = self.length > 0 and self._times[0] != 0
+        self._lock = threading.Lock()
+        self._kick = threading.Event()  # a command or wake(): a waiting read looks again
+        self._pos = 0  # the next packet
+        self._paused = False
+        self._steps = 0  # packets a step still lets out while paused
+        self._jumped = False
+        self._reset_told = -1  # the position whose recorded reset was returned
+        self._gen = 0  # counts commands: a read that waited across one starts over
+        self._anchor: tuple[float, int] | None = None  # (monotonic, packet) pacing runs from
+        self._finished_told = False
 
-    def _iter(self) -> Iterator[tuple[int | None, Chunk]]:
-        """(recorded time, or None for a raw capture, and the data or RESET). A damaged
-        stretch of the recording is logged where the reader finds it, on the first pass."""
-        damage: list[Damage] = []  # found and not yet logged
+    # -- indexing -----------------------------------------------------------------------------
 
-        def tell() -> None:
-            for d in damage:
-                log.warning("%s", d)
-            damage.clear()
+    def _index(self, decoder: StreamDecoder) -> None:
+        damage: list[Damage] = []
+        raw, times = self._raw, self._times
 
-        first = True
-        while True:
-            for t, data in read_chunks(self.path, damage if first else None):
-                tell()
-                if t == 0 and not isinstance(data, Reset):
-                    for i in range(0, len(data), PACKET_SIZE):
-                        yield None, data[i:i + PACKET_SIZE]
+        def take(events: list[Any]) -> None:
+            for e in events:
+                if isinstance(e, tuple):
+                    packet, t = e
+                elif isinstance(e, UndefinedFrameReceived):
+                    packet, t = e.raw, e.rx_time_ns
                 else:
-                    yield t, data
-            tell()  # a torn tail is found after the last record
-            first = False
-            if not self.loop:
-                return
-            yield None, RESET  # between loops, as after a reconnect
+                    continue
+                raw.extend(packet)
+                times.append(t)
 
-    def read(self) -> tuple[int, Chunk]:
-        if self.state is SourceState.FINISHED:
-            self._stop.wait(READ_TIMEOUT_S)
-            return time.time_ns(), b""
         try:
-            t, data = next(self._items)
-        except StopIteration:
-            self.state = SourceState.FINISHED
-            log.info("%s: replay finished", self.path)
-            return time.time_ns(), b""
-        except CaptureError as e:
-            self.state, self.error = SourceState.FINISHED, str(e)
-            log.warning("%s", e)
-            return time.time_ns(), b""
-        if isinstance(data, Reset):
-            self._first_t, self._n, self._origin = None, 0, time.monotonic()
-            return time.time_ns(), RESET
-        if self._origin is None:
-            self._origin = time.monotonic()
-        if self.speed > 0:
-            if t is None:
-                self._n += 1
-                target = self._origin + self._n * PACKET_PERIOD_S / self.speed
+            for t, data in read_chunks(self.path, damage):
+                for d in damage:
+                    log.warning("%s", d)
+                damage.clear()
+                if isinstance(data, Reset):
+                    take(decoder.reset())
+                    self._resets.add(len(times))
+                    continue
+                self.bytes_scanned += len(data)
+                take(decoder.receive_data(data, t))
+                if len(times) >= MAX_REPLAY_PACKETS:
+                    log.warning("%s: replaying its first %d packets only", self.path,
+                                MAX_REPLAY_PACKETS)
+                    break
             else:
-                if self._first_t is None:
-                    self._first_t, self._origin = t, time.monotonic()
-                target = self._origin + (t - self._first_t) / 1e9 / self.speed
-            delay = target - time.monotonic()
-            if delay > 0:
-                self._stop.wait(min(delay, 10.0))
-        return time.time_ns(), data
+                take(decoder.end_of_stream())
+        except CaptureError as e:
+            self.error = str(e)
+            log.warning("%s", e)
+            take(decoder.end_of_stream())
+        for d in damage:  # a torn tail is found after the last record
+            log.warning("%s", d)
+        del raw[MAX_REPLAY_PACKETS * PACKET_SIZE:], times[MAX_REPLAY_PACKETS:]
+
+    # -- where the replay is ------------------------------------------------------------------
+
+    def offset_of(self, index: int) -> float:
+        """Seconds from the file's first packet to packet ``index``."""
+        if self.length == 0:
+            return 0.0
+        index = min(index, self.length - 1)
+        if self._timed:
+            return max(0.0, (self._times[index] - self._times[0]) / 1e9)
+        return index * PACKET_PERIOD_S
+
+    @property
+    def duration_s(self) -> float:
+        return self.offset_of(self.length - 1)
+
+    @property
+    def position(self) -> int:
+        return self._pos
+
+    def play_state(self) -> PlayState:
+        if self._pos >= self.length:
+            return PlayState.ENDED
+        return PlayState.PAUSED if self._paused else PlayState.PLAYING
+
+    # -- commands -----------------------------------------------------------------------------
+
+    def _changed(self) -> None:
+        """Under the lock: pacing starts afresh and a waiting read looks again."""
+        self._gen += 1
+        self._anchor = None
+        self._kick.set()
+
+    def pause(self) -> None:
+        with self._lock:
+            self._paused, self._steps = True, 0
+            self._changed()
+
+    def resume(self) -> None:
+        with self._lock:
+            if self._pos >= self.length and not self.loop:
+                raise ReplayRefused("the replay is at its end: seek back first")
+            self._paused, self._steps = False, 0
+            self._changed()
+
+    def step(self, count: int) -> None:
+        """Let ``count`` more packets out, then stay paused."""
+        with self._lock:
+            if self._pos >= self.length and not self.loop:
+                raise ReplayRefused("the replay is at its end: seek back first")
+            if not 1 <= count <= max(1, self.length):
+                raise ReplayRefused(f"step takes 1 to {self.length} packets, not {count}")
+            self._paused, self._steps = True, count
+            self._changed()
+
+    def seek_packet(self, index: int) -> None:
+        """Go to packet ``index``: the next packet out is that one."""
+        with self._lock:
+            if not 0 <= index < self.length:
+                raise ReplayRefused(f"packet #{index} is not in the file (#0 to "
+                                    f"#{self.length - 1})")
+            self._pos, self._steps, self._jumped = index, 0, True
+            if self.state is SourceState.FINISHED:
+                self.state, self._finished_told = SourceState.OPEN, False
+            self._changed()
+
+    def seek_seconds(self, seconds: float) -> int:
+        """Go to the first packet at or after ``seconds`` from the file's start; returns it."""
+        duration = self.duration_s
+        if not 0 <= seconds <= duration:
+            raise ReplayRefused(f"the file lasts {duration:.3f} s: seek 0 to that, "
+                                f"not {seconds:g}")
+        if self._timed:
+            index = bisect.bisect_left(self._times, self._times[0] + round(seconds * 1e9))
+        else:
+            index = math.ceil(seconds / PACKET_PERIOD_S - 1e-9)
+        index = min(index, self.length - 1)
+        self.seek_packet(index)
+        return index
+
+    def set_speed(self, speed: float) -> None:
+        if not MIN_SPEED <= speed <= MAX_SPEED:
+            raise ReplayRefused(f"speed must be {MIN_SPEED:g} to {MAX_SPEED:g}, not {speed:g}")
+        with self._lock:
+            self.speed = speed
+            self._changed()
+
+    def wake(self) -> None:
+        self._kick.set()
+
+    # -- the reader ---------------------------------------------------------------------------
+
+    def _wait(self, seconds: float) -> None:
+        if seconds > 0 and self._kick.wait(seconds):
+            self._kick.clear()
+
+    def read(self) -> tuple[int, Chunk | Jumped]:
+        with self._lock:
+            gen, pos = self._gen, self._pos
+            if self._jumped:
+                self._jumped, self._reset_told = False, -1
+                return time.time_ns(), JUMPED
+            if pos >= self.length:
+                if self.loop and self.length:
+                    self._pos, self._reset_told = 0, -1
+                    self._changed()
+                    return time.time_ns(), RESET  # between loops, as after a reconnect
+                if self.state is not SourceState.FINISHED:
+                    self.state = SourceState.FINISHED
+                    if not self._finished_told:
+                        self._finished_told = True
+                        log.info("%s: replay finished", self.path)
+                    return time.time_ns(), b""
+                held = True
+            else:
+                held = self._paused and self._steps == 0
+            if not held and pos in self._resets and self._reset_told != pos:
+                self._reset_told = pos
+                return time.time_ns(), RESET  # where the recorded source was reopened
+            delay = 0.0 if held else self._due(pos)
+        if held:
+            self._wait(READ_TIMEOUT_S)
+            return time.time_ns(), b""
+        if delay > 0:
+            self._wait(min(delay, READ_TIMEOUT_S))
+        with self._lock:
+            # A command while waiting, or not due yet (a long wait is taken in pieces, so a
+            # command or a stop is heard within READ_TIMEOUT_S): look again next read.
+            if gen != self._gen or self._stop.is_set() or self._due(pos) > 0.001:
+                return time.time_ns(), b""
+            self._pos = pos + 1
+            if self._paused:
+                self._steps -= 1
+        return time.time_ns(), bytes(self._raw[pos * PACKET_SIZE:(pos + 1) * PACKET_SIZE])
+
+    def _due(self, pos: int) -> float:
+        """Under the lock: seconds until packet ``pos`` is due, by the pacing anchor (set
+        here when there is none: after a command, pacing runs from the packet it finds)."""
+        if self.speed <= 0:
+            return 0.0
+        now = time.monotonic()
+        if self._anchor is None:
+            self._anchor = (now, pos)
+        start, first = self._anchor
+        delay = start + (self.offset_of(pos) - self.offset_of(first)) / self.speed - now
+        if delay > MAX_GAP_S:  # a long silence in the recording: replayed shorter
+            self._anchor = (now + MAX_GAP_S, pos)
+            delay = MAX_GAP_S
+        return delay
+
+
+def _keep(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> tuple[bytes, int]:
+    """The indexing decoder's ``build``: the packet's bytes and recorded time, nothing more."""
+    return raw, rx_time_ns
 
 
 def default_name(source: Source) -> str:

@@ -237,9 +237,11 @@ def test_a_payload_nested_as_deep_as_its_bound_allows_is_refused(kind: str, boun
 
 def test_health_from_an_older_gateway_reads_the_serial_fields_as_nil() -> None:
     """``serial_low_latency`` and ``latency_timer_ms`` came after the first release: absent
-    reads as None, nil is allowed, and they are written last, after ``phase_undecided``."""
+    reads as None, nil is allowed, and they are written after ``phase_undecided`` (and before
+    ``replay``, which came later still)."""
     message = load_vectors("health")[0]["message"]
-    assert list(message)[-3:] == ["phase_undecided", "serial_low_latency", "latency_timer_ms"]
+    assert list(message)[-4:] == ["phase_undecided", "serial_low_latency", "latency_timer_ms",
+                                  "replay"]
     assert (message["serial_low_latency"], message["latency_timer_ms"]) == (True, 1)
     old = {k: v for k, v in message.items()
            if k not in ("serial_low_latency", "latency_timer_ms")}

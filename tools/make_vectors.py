@@ -16,7 +16,7 @@ import msgpack
 
 from ifi_client import __version__
 from ifi_client.protocol import keys
-from ifi_client.protocol.messages import Frame, Health, RawPacket, json_dict
+from ifi_client.protocol.messages import Frame, Health, RawPacket, ReplayState, json_dict
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.stream import Event, StreamDecoder
 from ifi_client.simulator import FaultInjector, Faults, Simulator
@@ -175,10 +175,16 @@ def raw_and_health() -> None:
     h3 = Health(**{**h.to_dict(), "teams_seen": (1234,), "recording": "",
                    "recording_error": "/var/lib/ifi/robot-pc-20261214T221500-001.ifirec: "
                                       "No space left on device; recording stopped"})
+    h4 = Health(**{**h.to_dict(), "teams_seen": (1234,), "source": "replay:match-3.ifirec",
+                   "serial_low_latency": None, "latency_timer_ms": None,
+                   "replay": ReplayState(state="paused", position=1200, length=4800,
+                                         offset_s=30.125, duration_s=121.5, speed=0.5,
+                                         control=True)})
     write("health", "<prefix>/gateway/<name>/health messages", [
         {"name": "healthy-rc", "message": h.to_dict(), "msgpack": h.to_msgpack().hex()},
         {"name": "device-lost", "message": h2.to_dict(), "msgpack": h2.to_msgpack().hex()},
         {"name": "recording-failed", "message": h3.to_dict(), "msgpack": h3.to_msgpack().hex()},
+        {"name": "replay-paused", "message": h4.to_dict(), "msgpack": h4.to_msgpack().hex()},
     ])
 
 
@@ -341,6 +347,8 @@ INVALID_FAULT = {
     "health-padded-over-size-bound": "bound",
     "health-low-latency-not-a-bool": "serial_low_latency",
     "health-latency-timer-negative": "latency_timer_ms",
+    "health-replay-unknown-state": "state", "health-replay-position-past-length": "position",
+    "health-replay-speed-nan": "speed", "health-replay-missing-length": "length",
 }
 
 
@@ -352,7 +360,9 @@ def invalid() -> None:
     extended_frame = decode_packet(Simulator().packet(1), False)
     assert legacy_frame is not None and extended_frame is not None
     legacy, extended = legacy_frame.to_dict(), extended_frame.to_dict()
-    health = json.loads((OUT / "health.json").read_text())["cases"][0]["message"]
+    health_cases = json.loads((OUT / "health.json").read_text())["cases"]
+    health = health_cases[0]["message"]
+    replay = next(c["message"]["replay"] for c in health_cases if c["message"].get("replay"))
 
     def variant(**changes: Any) -> str:
         v = dict(d)
@@ -402,6 +412,15 @@ def invalid() -> None:
          "msgpack": _pack_hex({**health, "serial_low_latency": "yes"})},
         {"name": "health-latency-timer-negative", "kind": "health",
          "msgpack": _pack_hex({**health, "latency_timer_ms": -1})},
+        {"name": "health-replay-unknown-state", "kind": "health",
+         "msgpack": _pack_hex({**health, "replay": {**replay, "state": "rewinding"}})},
+        {"name": "health-replay-position-past-length", "kind": "health",
+         "msgpack": _pack_hex({**health, "replay": {**replay, "position": replay["length"] + 1}})},
+        {"name": "health-replay-speed-nan", "kind": "health",
+         "msgpack": _pack_hex({**health, "replay": {**replay, "speed": float("nan")}})},
+        {"name": "health-replay-missing-length", "kind": "health",
+         "msgpack": _pack_hex({**health, "replay": {k: v for k, v in replay.items()
+                                                    if k != "length"}})},
         {"name": "raw-unknown-frame", "kind": "raw",
          "msgpack": msgpack.packb({"seq": 1, "rx_time_ns": 2, "frame": "bogus", "team": 3,
                                    "raw": bytes(26)}, use_bin_type=True).hex()},

@@ -20,7 +20,15 @@ from typing import TYPE_CHECKING
 from ifi_client._version import __version__
 
 if TYPE_CHECKING:
-    from ifi_client.client import ConnectError, SessionConfigError, Subscription
+    from ifi_client.client import (
+        ConnectError,
+        ControlError,
+        ControlRefused,
+        ControlReply,
+        GatewayNotFound,
+        SessionConfigError,
+        Subscription,
+    )
     from ifi_client.client.client import Client
     from ifi_client.errors import ArgumentError, IfiError
     from ifi_client.protocol.keys import KINDS, KeyExprError
@@ -73,6 +81,10 @@ _HOMES = {
     "Client": "ifi_client.client",
     "Subscription": "ifi_client.client",
     "ConnectError": "ifi_client.client",
+    "ControlError": "ifi_client.client",
+    "ControlRefused": "ifi_client.client",
+    "ControlReply": "ifi_client.client",
+    "GatewayNotFound": "ifi_client.client",
     "SessionConfigError": "ifi_client.client",
 }
 
@@ -99,9 +111,13 @@ __all__ = [
     "CaptureError",
     "Client",
     "ConnectError",
+    "ControlError",
+    "ControlRefused",
+    "ControlReply",
     "Event",
     "ExtendedFrame",
     "Frame",
+    "GatewayNotFound",
     "Health",
     "IfiError",
     "JoystickPort",

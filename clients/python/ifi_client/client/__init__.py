@@ -2,9 +2,18 @@
 ``ifi_client.protocol``. Every error it raises derives from ``ifi_client.IfiError``:
 ``SessionConfigError`` for bad options, ``ConnectError`` for what Zenoh refuses."""
 
-from ifi_client.client.client import Client, Sources, Subscription
+from ifi_client.client.client import (
+    Client,
+    ControlError,
+    ControlRefused,
+    ControlReply,
+    GatewayNotFound,
+    Sources,
+    Subscription,
+)
 from ifi_client.client.session import ConnectError, SessionConfigError, SessionOptions
 from ifi_client.errors import IfiError
 
-__all__ = ["Client", "ConnectError", "IfiError", "SessionConfigError", "SessionOptions",
-           "Sources", "Subscription"]
+__all__ = ["Client", "ConnectError", "ControlError", "ControlRefused", "ControlReply",
+           "GatewayNotFound", "IfiError", "SessionConfigError", "SessionOptions", "Sources",
+           "Subscription"]

@@ -31,9 +31,11 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
+import msgpack
 import zenoh
 import zenoh.ext
 
@@ -43,11 +45,12 @@ from ifi_client.client.session import (
     one_line,
     open_session,
 )
+from ifi_client.errors import ArgumentError, IfiError
 from ifi_client.protocol import keys
 from ifi_client.protocol.keys import KINDS, FrameKey, GatewayKey
-from ifi_client.protocol.messages import Frame, Health, Message
+from ifi_client.protocol.messages import MSGPACK_ENCODING, Frame, Health, Message, ReplayState
 from ifi_client.protocol.names import MapError, NamedValue, TeamMap, map_from_payload
-from ifi_client.protocol.validate import MessageError, decode_message
+from ifi_client.protocol.validate import MessageError, decode_message, replay_from_dict
 
 DEFAULT_QUEUE = 1024
 #: A pinned gateway's session that has sent no health this long may be replaced by a new
@@ -65,6 +68,55 @@ _ALL_REPLIES = zenoh.ConsolidationMode.NONE
 CLOSE_TRIES = 3
 
 log = logging.getLogger(__name__)
+
+#: Replay commands ``Client.control`` sends (``gateway/control.py`` checks them on arrival).
+CONTROL_COMMANDS = ("pause", "resume", "step", "seek", "seek_packet", "speed")
+MAX_CONTROL_REPLY = 4096  # a gateway's answer is ~200 bytes
+
+
+class ControlError(IfiError):
+    """A replay command that did not go through; the text is one line for a user."""
+
+
+class GatewayNotFound(ControlError, LookupError):
+    """No gateway of that name answered the command in time: it is not running, or (the
+    secure profile) this session may not send commands."""
+
+
+class ControlRefused(ControlError):
+    """The gateway answered and refused the command; ``reply`` is its answer."""
+
+    def __init__(self, reply: ControlReply) -> None:
+        super().__init__(reply.message)
+        self.reply = reply
+
+
+@dataclass(frozen=True, slots=True)
+class ControlReply:
+    """A gateway's answer to a replay command: whether it was carried out, what it says, and
+    where the replay is after it (None from a gateway that is not replaying)."""
+
+    accepted: bool
+    message: str
+    replay: ReplayState | None
+
+
+def control_reply_from_payload(payload: bytes) -> ControlReply:
+    """A control reply, checked as anything from the network is; MessageError if it is not
+    one."""
+    if len(payload) > MAX_CONTROL_REPLY:
+        raise MessageError(f"control reply: {len(payload)} bytes, over {MAX_CONTROL_REPLY}")
+    try:
+        d = msgpack.unpackb(payload, raw=False, max_str_len=MAX_CONTROL_REPLY,
+                            max_bin_len=0, max_array_len=0, max_map_len=16, max_ext_len=0)
+    except Exception:  # msgpack's several error types for garbage
+        raise MessageError("control reply: not msgpack") from None
+    if not isinstance(d, dict) or set(d) != {"accepted", "message", "replay"}:
+        raise MessageError("control reply: not a map of accepted, message and replay")
+    if not isinstance(d["accepted"], bool) or not isinstance(d["message"], str):
+        raise MessageError("control reply: field 'accepted' or 'message' is ill-typed")
+    replay = None if d["replay"] is None else replay_from_dict(d["replay"], "control reply")
+    return ControlReply(d["accepted"], d["message"][:300], replay)
 
 
 @contextlib.contextmanager
@@ -524,6 +576,49 @@ class Client:
                 sources.heard(parsed.team, session)
                 return msg
         return None
+
+    def control(self, gateway: str, command: str, arg: float | int | None = None,
+                timeout: float = 2.0) -> ControlReply:
+        """Send a replay command to gateway ``gateway`` (``serve --replay FILE --control``):
+        ``pause``, ``resume``, ``step`` N packets, ``seek`` T seconds from the file's start,
+        ``seek_packet`` to index I, ``speed`` X. Returns the gateway's answer once it carried
+        the command out; raises ``ControlRefused`` (with the answer) when it refused,
+        ``GatewayNotFound`` when no gateway of that name answered within ``timeout``, and
+        ``ConnectError`` when the session fails. Answers that fail the checks, or (pinned)
+        come from another session, are skipped."""
+        name = keys.check_chunk(gateway, "gateway name")
+        if command not in CONTROL_COMMANDS:
+            raise ArgumentError(f"command must be one of {', '.join(CONTROL_COMMANDS)}, not "
+                                f"{command!r}")
+        key = keys.control_key(self.prefix, name)
+        body: dict[str, Any] = {"command": command}
+        if arg is not None:
+            body["arg"] = arg
+        sources = self.sources
+        with _zenoh_errors(f"cannot send {command} to {key}"):
+            replies = self.session.get(key, payload=msgpack.packb(body, use_bin_type=True),
+                                       encoding=MSGPACK_ENCODING, timeout=timeout,
+                                       target=zenoh.QueryTarget.ALL,
+                                       consolidation=_ALL_REPLIES)
+            for reply in replies:
+                if not sources.accept(reply_session(reply)):
+                    continue
+                ok, err = reply.ok, reply.err
+                if ok is not None and str(ok.key_expr) != key:
+                    continue
+                result = ok if ok is not None else err
+                if result is None:
+                    continue
+                try:
+                    answer = control_reply_from_payload(result.payload.to_bytes())
+                except MessageError:
+                    continue  # Zenoh's own timeout answer, or anyone's garbage
+                if ok is not None and answer.accepted:
+                    return answer
+                raise ControlRefused(answer)
+        raise GatewayNotFound(f"no answer from gateway {name!r} within {timeout:g} s: is it "
+                              f"running serve --replay? (the secure profile may also refuse "
+                              f"this session's commands)")
 
     def _health_replies(self, name: str, timeout: float) -> Iterator[Health]:
         """Valid health replies for ``name`` (or ``*``), each under its own gateway's key."""

@@ -75,6 +75,14 @@ def token_key(prefix: str, name: str = ANY) -> str:
     return f"{prefix}/{GATEWAY}/{name}"
 
 
+CONTROL = "control"
+
+
+def control_key(prefix: str, name: str) -> str:
+    """``<prefix>/gateway/<name>/control``: where a replaying gateway takes commands."""
+    return f"{prefix}/{GATEWAY}/{name}/{CONTROL}"
+
+
 @dataclass(frozen=True, slots=True)
 class FrameKey:
     """A parsed ``<prefix>/<team>/<kind>`` (``kind`` may be ``map``)."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import msgpack
 
@@ -231,6 +231,28 @@ class RawPacket:
         return _pack(self.to_dict())
 
 
+#: ``ReplayState.state``: what a replaying gateway is doing.
+REPLAY_STATES = ("playing", "paused", "ended")
+
+
+class ReplayState(NamedTuple):
+    """Health's ``replay``: where a replaying gateway is in its file. ``position`` is the index
+    of the next packet it will publish (``length`` once at the end), ``offset_s`` that
+    packet's time from the file's start, ``speed`` the pace (0: as fast as possible) and
+    ``control`` whether it takes commands (``serve --control``)."""
+
+    state: str
+    position: int
+    length: int
+    offset_s: float
+    duration_s: float
+    speed: float
+    control: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return self._asdict()
+
+
 @dataclass(frozen=True, slots=True)
 class Health:
     """``<prefix>/gateway/<name>/health``, published once a second by every gateway."""
@@ -268,10 +290,14 @@ class Health:
     # The serial device's latency settings (optional on the wire; nil where they do not apply).
     serial_low_latency: bool | None = None  # the tty's low-latency flag; None: not a local tty
     latency_timer_ms: int | None = None  # the FTDI latency timer; None: the driver has none
+    #: Where a replay is (``serve --replay``); None when the gateway is not replaying.
+    replay: ReplayState | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["teams_seen"] = list(self.teams_seen)
+        if self.replay is not None:
+            out["replay"] = self.replay.to_dict()
         return out
 
     def to_msgpack(self) -> bytes:

@@ -33,10 +33,12 @@ from ifi_client.protocol.layout import (
 from ifi_client.protocol.messages import (
     FRAME_CLASSES,
     FRAME_KINDS,
+    REPLAY_STATES,
     Frame,
     Health,
     Message,
     RawPacket,
+    ReplayState,
     StatusFrame,
 )
 from ifi_client.protocol.packet import decode_packet
@@ -49,7 +51,7 @@ _FRAME_HINTS = {
     cls: {f.name: get_type_hints(cls)[f.name] for f in fields(cls)}
     for cls in FRAME_CLASSES.values()
 }
-_NESTED_HINTS = {cls: get_type_hints(cls) for cls in (JoystickPort, Leds, AuxFlags)}
+_NESTED_HINTS = {cls: get_type_hints(cls) for cls in (JoystickPort, Leds, AuxFlags, ReplayState)}
 _HEALTH_HINTS = get_type_hints(Health)
 
 
@@ -170,7 +172,41 @@ def raw_from_dict(d: dict[str, Any]) -> RawPacket:
 
 #: Health fields appended after the first release: an older gateway does not send them.
 _HEALTH_OPTIONAL = {"recording_error", "mode_changes", "mode_changed_ns", "phase_undecided",
-                    "serial_low_latency", "latency_timer_ms"}
+                    "serial_low_latency", "latency_timer_ms", "replay"}
+
+
+def replay_from_dict(value: Any, what: str = "health") -> ReplayState:
+    """Health's ``replay`` map (also in a control reply) as a ReplayState, or MessageError:
+    every field present and typed, a known state, no negative time or speed, and a position
+    inside the file."""
+    _replay_keys(what, value)
+    r = _check(what, "replay", value, ReplayState, _HEALTH_INT_RANGES, U64)
+    return _check_replay(what, r)
+
+
+def _replay_keys(what: str, value: Any) -> None:
+    """Name the field a replay map lacks or should not have, as Rust's serde does."""
+    if isinstance(value, dict):
+        missing = [k for k in ReplayState._fields if k not in value]
+        if missing:
+            raise MessageError(f"{what}: field 'replay' misses {missing[0]!r}")
+        extra = [k for k in value if k not in ReplayState._fields]
+        if extra:
+            raise MessageError(f"{what}: field 'replay' has unknown {extra[0]!r:.40}")
+
+
+def _check_replay(what: str, r: ReplayState) -> ReplayState:
+    def bad(name: str, v: Any) -> MessageError:
+        return MessageError(f"{what}: field 'replay.{name}' is not a valid value: {v!r:.80}")
+
+    if r.state not in REPLAY_STATES:
+        raise bad("state", r.state)
+    if r.position > r.length:
+        raise bad("position", r.position)
+    for name in ("offset_s", "duration_s", "speed"):
+        if getattr(r, name) < 0:
+            raise bad(name, getattr(r, name))
+    return r
 
 
 def health_from_dict(d: dict[str, Any]) -> Health:
@@ -184,8 +220,12 @@ def health_from_dict(d: dict[str, Any]) -> Health:
             if f.name in _HEALTH_OPTIONAL:
                 continue
             raise MessageError(f"health: missing field {f.name!r}")
+        if f.name == "replay":
+            _replay_keys("health", d["replay"])
         args[f.name] = _check("health", f.name, d[f.name], _HEALTH_HINTS[f.name],
                               _HEALTH_INT_RANGES, U64)
+    if args.get("replay") is not None:
+        _check_replay("health", args["replay"])
     return Health(**args)
 
 

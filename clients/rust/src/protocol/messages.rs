@@ -465,6 +465,29 @@ pub struct Health {
     /// predates the field.
     #[serde(default)]
     pub latency_timer_ms: Option<u32>,
+    /// Where a replay is; None when the gateway is not replaying or predates the field.
+    #[serde(default)]
+    pub replay: Option<ReplayState>,
+}
+
+/// Health's `replay`: where a replaying gateway is in its file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayState {
+    /// "playing", "paused" or "ended".
+    pub state: String,
+    /// Index of the next packet it will publish (`length` at the end).
+    pub position: u64,
+    /// Packets in the file.
+    pub length: u64,
+    /// The next packet's time from the file's start, seconds.
+    pub offset_s: f64,
+    /// The file's length in seconds.
+    pub duration_s: f64,
+    /// The pace against the recording's; 0 as fast as possible.
+    pub speed: f64,
+    /// Whether the gateway takes commands (`serve --control`).
+    pub control: bool,
 }
 
 /// Any decoded frame.

@@ -15,7 +15,7 @@ use crate::protocol::layout::{
 };
 use crate::protocol::messages::{
     decode, for_each_frame, Frame, FrameKind, Health, Kind, Message, MessageError, PacketKind,
-    RawPacket, StatusFrame,
+    RawPacket, ReplayState, StatusFrame,
 };
 use crate::protocol::packet::{decode_packet, frame_kind, DecodeOptions};
 
@@ -412,7 +412,34 @@ fn check_health(h: &Health) -> Result<(), MessageError> {
             }
         }
     }
+    if let Some(r) = &h.replay {
+        check_replay(r)?;
+    }
     check_extra(&h.extra)
+}
+
+fn check_replay(r: &ReplayState) -> Result<(), MessageError> {
+    let bad = |field, value| MessageError::Invalid {
+        what: "health",
+        field,
+        value,
+    };
+    if !["playing", "paused", "ended"].contains(&r.state.as_str()) {
+        return Err(bad("replay.state", format!("{:?}", r.state)));
+    }
+    if r.position > r.length {
+        return Err(bad("replay.position", r.position.to_string()));
+    }
+    for (field, v) in [
+        ("replay.offset_s", r.offset_s),
+        ("replay.duration_s", r.duration_s),
+        ("replay.speed", r.speed),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(bad(field, v.to_string()));
+        }
+    }
+    Ok(())
 }
 
 fn check_raw_packet(r: &RawPacket) -> Result<(), MessageError> {

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgpack
@@ -237,7 +238,7 @@ def test_pause_step_and_seek_on_a_live_replay(tmp_path, router, procs, long_capt
         reply = c.control("test-gw", "pause")
         assert reply.accepted and reply.replay is not None and reply.replay.state == "paused"
         # Paused: health's position and packet count stay from one health to the next.
-        h1 = next_health(c, 0)
+        h1 = next_health(c, time.time_ns())  # made after the pause (one clock: this machine)
         h2 = next_health(c, h1.time_ns)
         assert h1.replay.state == h2.replay.state == "paused"
         assert h1.replay.position == h2.replay.position == reply.replay.position
@@ -283,13 +284,12 @@ def test_speed_changes_the_pace(tmp_path, router, procs, long_capture) -> None:
 
         def pace() -> float:
             """Packets a second of the gateway's own clock, between two health messages."""
-            a = next_health(c, 0)
+            a = next_health(c, time.time_ns())
             b = next_health(c, a.time_ns)
             return (b.replay.position - a.replay.position) / ((b.time_ns - a.time_ns) / 1e9)
 
         slow = pace()
         assert c.control("test-gw", "speed", 4).replay.speed == 4
-        next_health(c, 0)  # the next health is at the new pace throughout
         fast = pace()
         assert fast > 4 * slow, (slow, fast)
 
@@ -303,7 +303,7 @@ def test_without_control_commands_are_refused(tmp_path, router, procs, long_capt
         with pytest.raises(ControlRefused, match="--control") as e:
             c.control("test-gw", "pause")
         assert e.value.reply.replay is not None and not e.value.reply.replay.control
-        assert replay_health(c).replay.state == "playing"
+        assert next_health(c, time.time_ns()).replay.state == "playing"
         with pytest.raises(GatewayNotFound):
             c.control("no-such-gw", "pause", timeout=0.5)
 
@@ -327,7 +327,7 @@ def test_hostile_commands_are_refused_and_the_gateway_lives_on(tmp_path, router,
         replies = list(c.session.get("ifi/gateway/*/control", payload=encode_command("pause"),
                                      timeout=2.0, target=zenoh.QueryTarget.ALL))
         assert not [r for r in replies if r.ok is not None]
-        assert replay_health(c).replay.state == "playing"
+        assert next_health(c, time.time_ns()).replay.state == "playing"
         assert c.control("test-gw", "pause").accepted  # and it still takes a good one
     assert gw.proc.poll() is None
     log = gw.text()
@@ -362,12 +362,12 @@ def test_the_secure_profile_lets_only_named_laptops_command(tmp_path, procs,
         wait_for(lambda: replay_health(pit) is not None, timeout=20, what="health via TLS")
         with pytest.raises(GatewayNotFound):  # the ACL drops the query: no answer at all
             pit.control("test-gw", "pause", timeout=1.0)
-        assert replay_health(pit).replay.state == "playing"
+        assert next_health(pit, time.time_ns()).replay.state == "playing"
         reply = coach.control("test-gw", "pause")
         assert reply.accepted and reply.replay.state == "paused"
         with pytest.raises(GatewayNotFound):
             pit.control("test-gw", "resume", timeout=1.0)
-        assert replay_health(coach).replay.state == "paused"
+        assert next_health(coach, time.time_ns()).replay.state == "paused"
 
 
 @pytest.mark.e2e

@@ -124,7 +124,9 @@ def test_a_second_robot_takes_over_only_after_the_first_falls_silent(hub: Hub,
     assert _strict(hub.latest["status"])["team"] == STATUS.team
     clock.advance(3.5)
     hub.on_frame(dataclasses.replace(LEGACY, team=other.team))
-    assert set(hub.latest) == {"legacy"}  # the first robot's frames went with it
+    # The front page now shows the second robot only: none of the first robot's frames.
+    assert {_strict(t)["team"] for t in hub.latest.values()} == {other.team}
+    assert "legacy" in hub.latest
     assert not hub.battery
 
 

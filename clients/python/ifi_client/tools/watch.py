@@ -10,6 +10,10 @@ codes must not retitle the window or clear the screen, nor a map's label reverse
 What a user must not miss stays on screen, not in a line the next redraw erases: that no
 gateway is found, that two Zenoh sessions publish for the team shown (with the ``--gateway``
 that pins one), and that the gateway is gone (its line greyed, as the web page does).
+
+``--all`` shows every robot heard instead, one line each (``AllView``, from the same table as
+ifi-web's overview, ``follow.Robots``): team, mode, batteries with a short trend, rate, age,
+gateway and alarms, the live robots first and the stale ones greyed after them.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from ifi_client.protocol.messages import (
 )
 from ifi_client.tools.args import OneLineParser, int_range, run
 from ifi_client.tools.connect import client_for_tool
+from ifi_client.tools.follow import Card, GatewaySeen, Robots
 from ifi_client.tools.maparg import add_map_argument, load_map_arg, named_lines, use_maps
 from ifi_client.tools.text import clean_text
 
@@ -322,6 +327,78 @@ class View:
         return [fit(line, width) for line in lines]
 
 
+SPARKS = "▁▂▃▄▅▆▇█"
+TREND_POINTS = 8  # the last 16 s of the minute's trend fit one line
+
+
+def spark(values: Sequence[float], lo: float = 6.0, hi: float = 14.0) -> str:
+    """A few volts as block characters, on the battery plot's 6-14 V scale."""
+    return "".join(SPARKS[max(0, min(7, int((v - lo) / (hi - lo) * 8)))] for v in values)
+
+
+class AllView(View):
+    """``--all``: every robot heard, one line each, live robots first (``follow.Robots``)."""
+
+    def __init__(self, sources: Any = None, prefix: str = keys.DEFAULT_PREFIX) -> None:
+        super().__init__(sources, prefix)
+        self.robots = Robots(stale_s=STALE_AFTER_S)
+
+    def on_frame(self, msg: Message) -> None:
+        if isinstance(msg, Frame):
+            now = time.time()
+            with self.lock:
+                self.robots.on_frame(msg, self._read_at(msg, now), now)
+                self.last_rx = max(self.last_rx, now)
+            self.changed.set()
+
+    def cards(self, now: float | None = None) -> list[Card]:
+        now = time.time() if now is None else now
+        mono = time.monotonic()
+        with self.lock:
+            self.robots.expire(now)
+            seen = [GatewaySeen(h.name, h.team if isinstance(h.team, int) else None,
+                                self.alive.get(h.name) is not False
+                                and mono - at <= HEALTH_STALE_S,
+                                h.source_state, h.detected_mode, at)
+                    for h, at in self.healths.values()]
+            return self.robots.cards(now, seen)
+
+    def line(self, card: Card, now: float) -> str:
+        def volts(v: float | None) -> str:
+            return f"{v:5.2f} V" if v is not None else "    - V"
+
+        age = max(0.0, now - card.last_at)
+        alarms = " ".join(f"\x1b[41;97m {a.upper()} \x1b[0m" for a in card.alarms)
+        gw = (f"{clean(card.gateway)} {card.link}" if card.gateway is not None
+              else "no gateway health")
+        text = (f"team {card.team:<4d}  {card.mode:<2}  main {volts(card.main_volts)} "
+                f"{spark(card.trend[-TREND_POINTS:]):<{TREND_POINTS}}  backup "
+                f"{volts(card.backup_volts)}  {card.rate_hz:5.1f}/s  {age:5.1f} s  {gw}")
+        if card.stale:  # its last word, greyed, as the overview page does
+            return f"{GREY}{text}  STALE{RESET}" + (f"  {alarms}" if alarms else "")
+        return text + (f"  {alarms}" if alarms else "")
+
+    def render(self, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1]) -> list[str]:
+        now = time.time()
+        cards = self.cards(now)
+        live = sum(not c.stale for c in cards)
+        title = f"ifi-watch --all  {len(cards)} robots, {live} live"
+        if not cards:
+            title += "  \x1b[33mwaiting for data\x1b[0m"
+        lines = [title, ""]
+        if not cards and time.monotonic() - self.started > NOTHING_HEARD_S:
+            lines.insert(1, f"\x1b[33mno robot heard\x1b[0m (nothing under "
+                            f"{clean(self.prefix)}/ for {NOTHING_HEARD_S:.0f} s): is "
+                            f"ifi-gateway running, on this network, with this --prefix?")
+        rows = [self.line(c, now) for c in cards]
+        room = max(1, height - 1) - len(lines)
+        if len(rows) > room:  # the live robots come first: cut the bottom, and say so
+            cut = len(rows) - room + 1
+            rows = [*rows[:room - 1], f"{GREY}… {cut} more robots: make the terminal "
+                                      f"taller{RESET}"]
+        return [fit(line, width) for line in lines + rows]
+
+
 def terminal_size(out: Any) -> tuple[int, int]:
     """The terminal's columns and rows, or DEFAULT_SIZE where ``out`` is not one."""
     try:
@@ -338,6 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     ap = OneLineParser(prog="ifi-watch", description="live view of ifi-gateway data")
     ap.add_argument("--json", action="store_true", help="print messages as JSON lines")
+    ap.add_argument("--all", action="store_true",
+                    help="every robot heard, one line each (not with --json)")
     ap.add_argument("--frames", default="*", choices=("*", "oi", "legacy", "extended", "status",
                                                       "raw"),
                     help="with --json: which messages (default every frame kind)")
@@ -346,6 +425,8 @@ def _main(argv: Sequence[str] | None) -> int:
     add_tool_arguments(ap)
     add_map_argument(ap)
     args = ap.parse_args(argv)
+    if args.all and args.json:
+        ap.error("--all is a view: not with --json")
     team_map = load_map_arg("ifi-watch", args)
     client = client_for_tool("ifi-watch", args)
     stop = threading.Event()
@@ -401,7 +482,7 @@ def _say_nothing_heard(client: Client, args: argparse.Namespace) -> None:
 
 
 def _run_view(client: Client, args: argparse.Namespace, stop: threading.Event) -> int:
-    view = View(client.sources, client.prefix)
+    view = (AllView if args.all else View)(client.sources, client.prefix)
     view.named_from = client
     # The view says a conflict itself, on screen: a line on stderr would be drawn over.
     client.sources.on_conflict = None

@@ -38,7 +38,7 @@ from ifi_client.tools.web.guard import (
     is_loopback,
     quiet_aiohttp,
 )
-from ifi_client.tools.web.hub import Hub
+from ifi_client.tools.web.hub import HISTORY_S, Hub
 
 
 def _bind(text: str) -> tuple[str, int]:
@@ -168,6 +168,23 @@ async def _run(args: argparse.Namespace, hub: Hub, client: Client,
 
     hub.sources = client.sources  # two sessions for one team: the page's banner
     hub.pin_to = lambda name: client.pin_gateway(name, timeout=0)
+    hub.control = lambda name, command, arg: client.control(name, command, arg)
+
+    def ask_history(team: int, kind: str) -> None:
+        """One history query, on a worker thread; its answer handed to the hub."""
+        def done(fut: asyncio.Future[Any]) -> None:
+            try:
+                msgs = fut.result()
+            except Exception as e:  # no history (an older gateway, a timeout): plots fill live
+                hub.drop(f"history of team {team} {kind}: {type(e).__name__}: {e}"[:200])
+                return
+            hub.on_history(team, kind, msgs)
+
+        fut = loop.run_in_executor(None, lambda: client.history(kind, team,
+                                                                since=HISTORY_S))
+        fut.add_done_callback(done)
+
+    hub.history_from(ask_history)
     client.subscribe("*", team=args.team, callback=from_zenoh(hub.on_frame))
     client.subscribe_health(from_zenoh(hub.on_health))
     prefix = client.prefix

@@ -7,6 +7,10 @@
 // control, format and separator characters first (bidi overrides, zero-width, U+2028).
 // Two Zenoh sessions publishing for the team shown mix their values: a banner says so and
 // offers the choice of the gateway to follow (the server's --gateway).
+// The address says what the page shows: /overview (a card per robot), /team/N (team N), or
+// / (the robot the server follows). Plots keep one point per PLOT_STEP_MS (the server's rule,
+// applied here to live frames too), filled from the server's series, which the gateway's
+// history fills. While the gateway followed replays, a timeline sends it commands.
 "use strict";
 
 let STALE_MS = 1500;
@@ -20,6 +24,15 @@ let clockOffset = 0;        // server time - local time, ms
 let dirty = false;
 let serverStatus = "";      // what ifi-web itself waits for, e.g. its router
 let conflict = null;        // {team, sessions, gateways, pinned} or {pinned, ignored}
+let robots = [];            // the overview's cards, live first, from the server
+let fields = {};            // frame kind -> plottable field paths
+let PLOT_STEP_MS = 500;
+const MAX_PLOTS = 6;
+const plots = [];           // {field, kind, path, points: [[server ms, value]], canvas}
+const OVERVIEW = location.pathname === "/overview";
+const TEAM_IN_PATH = /^\/team\/(\d{1,4})$/.exec(location.pathname);
+const PAGE_TEAM = TEAM_IN_PATH ? Number(TEAM_IN_PATH[1]) : null;
+let shownTeam = PAGE_TEAM;  // the team on screen (the server's followed one on /)
 
 const UNSAFE = /[\p{Cc}\p{Cf}\p{Zl}\p{Zp}\p{Cs}]/gu;
 const clean = (v) => (typeof v === "string" ? v.replace(UNSAFE, "") : v);
@@ -131,8 +144,11 @@ function renderOi() {
 // The gateway serving the robot on screen, else the live one heard last, else any.
 function currentGateway() {
   const frame = latest.status || latest.extended || latest.legacy || latest.oi;
+  const team = shownTeam !== null ? shownTeam : frame ? frame.team : null;
   const withHealth = gateways.filter((g) => g.health).sort((a, b) => b.health_at_ms - a.health_at_ms);
-  return (frame && withHealth.find((g) => g.health.team === frame.team))
+  const serving = withHealth.filter((g) => g.health.team === team);
+  if (PAGE_TEAM !== null) return serving.find((g) => g.alive) || serving[0];
+  return serving.find((g) => g.alive) || serving[0]
     || withHealth.find((g) => g.alive) || withHealth[0] || gateways[0];
 }
 
@@ -166,8 +182,14 @@ function renderLink() {
 const PLOT = { left: 40, right: 8, top: 8, bottom: 20 };  // margins for the labels
 
 function drawPlot() {
-  const c = $("battery-plot"), g = c.getContext("2d");
-  const w = c.width, hgt = c.height, lo = 6, hi = 14;
+  drawChart($("battery-plot"), [{ points: battery, idx: 1, colour: "#3d8bfd" },
+    { points: battery, idx: 2, colour: "#f5c518" }], 6, 14, 2, " V");
+}
+
+// Lines over the last PLOT_WINDOW_MS on a fixed scale, clipped inside the axes.
+function drawChart(c, lines, lo, hi, tick, unit) {
+  const g = c.getContext("2d");
+  const w = c.width, hgt = c.height;
   const x0 = PLOT.left, x1 = w - PLOT.right, y0 = PLOT.top, y1 = hgt - PLOT.bottom;
   const xOf = (ago) => x1 - (ago / PLOT_WINDOW_MS) * (x1 - x0);
   const yOf = (v) => y1 - ((v - lo) / (hi - lo)) * (y1 - y0);
@@ -175,9 +197,9 @@ function drawPlot() {
   g.font = "11px sans-serif";
   g.fillStyle = "#555";
   g.textBaseline = "middle"; g.textAlign = "right";
-  for (let v = lo; v <= hi; v += 2) {
+  for (let v = lo; v <= hi + 1e-9; v += tick) {
     g.fillStyle = "#3a404a"; g.fillRect(x0, Math.round(yOf(v)), x1 - x0, 1);
-    g.fillStyle = "#9fb3c8"; g.fillText(`${v} V`, x0 - 4, yOf(v));
+    g.fillStyle = "#9fb3c8"; g.fillText(`${+v.toFixed(2)}${unit}`, x0 - 4, yOf(v));
   }
   g.textBaseline = "top"; g.textAlign = "center";
   for (let m = 0; m <= 5; m++) {  // a time axis: minutes before now
@@ -191,10 +213,10 @@ function drawPlot() {
   g.save();
   g.beginPath(); g.rect(x0, y0, x1 - x0, y1 - y0); g.clip();  // the trace stays off the labels
   g.lineWidth = 1.5;
-  const line = (idx, colour) => {
+  const line = (points, idx, colour) => {
     g.strokeStyle = colour; g.beginPath();
     let started = false;
-    for (const p of battery) {
+    for (const p of points) {
       const ago = now - p[0];
       if (ago > PLOT_WINDOW_MS) continue;
       const x = xOf(ago), y = yOf(p[idx]);
@@ -202,9 +224,241 @@ function drawPlot() {
     }
     g.stroke();
   };
-  line(1, "#3d8bfd");
-  line(2, "#f5c518");
+  for (const l of lines) line(l.points, l.idx, l.colour);
   g.restore();
+}
+
+// -- plots of any field ------------------------------------------------------------------
+
+// A field's value in a frame: "pwm/3" is pwm[2], "ports/1/x" ports[0].x, "named/KEY" the
+// named value KEY; booleans count 0/1.
+function valueAt(msg, path) {
+  const parts = path.split("/");
+  if (parts[0] === "named") {
+    const v = Array.isArray(msg.named) ? msg.named.find((n) => n.key === parts.slice(1).join("/")) : null;
+    return v && typeof v.value === "number" ? v.value : typeof (v && v.value) === "boolean" ? +v.value : null;
+  }
+  let v = msg;
+  for (const p of parts) {
+    if (v === null || typeof v !== "object") return null;
+    v = Array.isArray(v) ? v[Number(p) - 1] : v[p];
+  }
+  return typeof v === "boolean" ? +v : typeof v === "number" ? v : null;
+}
+
+// The rule the server decimates by: a point when at least PLOT_STEP_MS after the last kept.
+function keep(points, t, v) {
+  if (points.length && t - points[points.length - 1][0] < PLOT_STEP_MS) return;
+  points.push([t, v]);
+  while (points.length && t - points[0][0] > PLOT_WINDOW_MS) points.shift();
+}
+
+function fillFieldChoice() {
+  const sel = $("plot-field");
+  const have = new Set(Array.from(sel.options, (o) => o.value));
+  const want = [];
+  for (const [kind, paths] of Object.entries(fields)) for (const p of paths) want.push(`${kind}/${p}`);
+  for (const k of ["oi", "legacy", "extended", "status"]) {
+    const m = latest[k];
+    if (m && Array.isArray(m.named)) for (const v of m.named) want.push(`${k}/named/${v.key}`);
+  }
+  for (const f of want) {
+    if (have.has(f)) continue;
+    const o = document.createElement("option");
+    o.value = f; o.textContent = clean(f);
+    sel.appendChild(o);
+  }
+}
+
+function fetchSeries(plot) {
+  if (shownTeam === null) return;
+  fetch(`/series?team=${shownTeam}&field=${encodeURIComponent(plot.field)}`)
+    .then((r) => (r.ok ? r.json() : null))
+    .then((s) => {
+      if (!s || !Array.isArray(s.points)) return;
+      // The server's rows, then what came live after its newest.
+      const last = s.points.length ? s.points[s.points.length - 1][0] : -Infinity;
+      plot.points = s.points.concat(plot.points.filter((p) => p[0] - last >= PLOT_STEP_MS));
+      schedule();
+    });
+}
+
+function addPlot(field) {
+  if (plots.length >= MAX_PLOTS || plots.some((p) => p.field === field)) return;
+  const [kind, ...rest] = field.split("/");
+  const box = document.createElement("div");
+  box.className = "plot";
+  box.dataset.field = field;
+  const head = document.createElement("div");
+  head.className = "plot-head";
+  const name = document.createElement("span");
+  name.textContent = clean(field);
+  const now = document.createElement("span");
+  now.className = "plot-value";
+  const remove = document.createElement("button");
+  remove.textContent = "remove";
+  head.append(name, now, remove);
+  const canvas = document.createElement("canvas");
+  canvas.width = 520; canvas.height = 140;
+  box.append(head, canvas);
+  $("plots").appendChild(box);
+  const plot = { field, kind, path: rest.join("/"), points: [], canvas, box, now };
+  plots.push(plot);
+  remove.addEventListener("click", () => {
+    plots.splice(plots.indexOf(plot), 1);
+    box.remove();
+  });
+  fetchSeries(plot);
+}
+
+function drawPlots() {
+  const now = serverNow();
+  for (const p of plots) {
+    const shown = p.points.filter((q) => now - q[0] <= PLOT_WINDOW_MS);
+    let lo = Math.min(...shown.map((q) => q[1])), hi = Math.max(...shown.map((q) => q[1]));
+    if (!shown.length) { lo = 0; hi = 1; }
+    if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
+    const tick = (hi - lo) / 4;
+    drawChart(p.canvas, [{ points: shown, idx: 1, colour: "#3d8bfd" }], lo, hi, tick, "");
+    const last = shown[shown.length - 1];
+    p.now.textContent = last ? `now ${+last[1].toFixed(3)} · ${shown.length} points` : "no data yet";
+    p.box.dataset.points = String(shown.length);
+    p.box.dataset.spanMs = String(shown.length ? shown[shown.length - 1][0] - shown[0][0] : 0);
+  }
+}
+
+// -- the overview and the picker ---------------------------------------------------------
+
+const cardStale = (r) => r.stale || serverNow() - r.last_ms > STALE_MS;
+
+function sparkline(values) {
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  svg.setAttribute("viewBox", "0 0 100 32");
+  svg.setAttribute("preserveAspectRatio", "none");
+  if (values.length > 1) {
+    const lo = Math.min(6, ...values), hi = Math.max(14, ...values);
+    const pts = values.map((v, i) => `${(i / (values.length - 1)) * 100},${30 - ((v - lo) / (hi - lo)) * 28}`);
+    const line = document.createElementNS(ns, "polyline");
+    line.setAttribute("points", pts.join(" "));
+    line.setAttribute("fill", "none");
+    line.setAttribute("stroke", "#3d8bfd");
+    line.setAttribute("stroke-width", "1.5");
+    line.setAttribute("vector-effect", "non-scaling-stroke");
+    svg.appendChild(line);
+  }
+  return svg;
+}
+
+function el(tag, cls, txt) {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  if (txt !== undefined) e.textContent = clean(String(txt));
+  return e;
+}
+
+const volts = (v) => (typeof v === "number" ? `${v.toFixed(2)} V` : "-");
+
+function renderOverview() {
+  if (!OVERVIEW) return;
+  // Live first, then stale, each by team: the server's rule, applied with this page's clock
+  // too so a robot that stops greys and moves down between two updates.
+  const cards = robots.slice().sort((a, b) => (cardStale(a) - cardStale(b)) || (a.team - b.team));
+  const box = $("cards");
+  $("no-robots").hidden = cards.length > 0;
+  const now = serverNow();
+  box.replaceChildren(...cards.map((r) => {
+    const a = el("a", "card");
+    a.href = `/team/${r.team}`;
+    a.dataset.team = String(r.team);
+    a.dataset.state = cardStale(r) ? "stale" : "live";
+    const h = el("h3");
+    h.append(el("span", "team", `team ${r.team}`), el("span", "mode", r.mode));
+    const v = el("div", "row volts");
+    v.append(el("span", "main", volts(r.main_volts)), el("span", "backup muted", `backup ${volts(r.backup_volts)}`));
+    const chips = el("div", "chips");
+    for (const name of r.alarms) chips.appendChild(el("span", "chip", name.toUpperCase()));
+    const gw = el("div", "row muted");
+    gw.append(el("span", "gw", r.gateway === null ? "no gateway health" : r.gateway),
+      el("span", "link", r.link + (r.source_state ? ` · ${r.source_state}` : "")));
+    const rate = el("div", "row muted");
+    const age = Math.max(0, now - r.last_ms) / 1000;
+    rate.append(el("span", "rate", `${r.rate_hz.toFixed(1)} frames/s`),
+      el("span", "age", `${age.toFixed(1)} s ago`));
+    a.append(h, v, sparkline(r.trend), chips, gw, rate);
+    return a;
+  }));
+  const live = cards.filter((r) => !cardStale(r)).length;
+  const state = $("state");
+  const s = cards.length === 0 ? "waiting" : live ? "live" : "stale";
+  state.dataset.state = s;
+  document.body.dataset.state = s;
+  state.textContent = cards.length ? `${cards.length} robots, ${live} live` : serverStatus || "waiting for data";
+}
+
+// Redrawn only when the set of teams (or their staleness) changes: a link rebuilt under the
+// pointer would lose its click.
+let pickerKey = "";
+function renderPicker() {
+  const key = robots.map((r) => `${r.team}:${cardStale(r)}`).sort().join(",");
+  if (key === pickerKey) return;
+  pickerKey = key;
+  $("pick-overview").setAttribute("aria-current", OVERVIEW ? "page" : "false");
+  $("pick-teams").replaceChildren(...robots.slice().sort((a, b) => a.team - b.team).map((r) => {
+    const a = el("a", cardStale(r) ? "pick stale" : "pick", String(r.team));
+    a.href = `/team/${r.team}`;
+    a.dataset.team = String(r.team);
+    if (r.team === shownTeam && !OVERVIEW) a.setAttribute("aria-current", "page");
+    return a;
+  }));
+}
+
+// -- the replay timeline -----------------------------------------------------------------
+
+let sliding = false;
+function renderTimeline() {
+  const g = OVERVIEW ? null : currentGateway();
+  const r = g && g.health && g.health.replay;
+  const box = $("timeline");
+  box.hidden = !r || typeof r !== "object";
+  if (box.hidden) return;
+  box.dataset.gateway = g.name;
+  text("tl-gateway", g.name);
+  text("tl-state", r.state);
+  $("tl-state").dataset.state = clean(String(r.state));
+  text("tl-position", `${r.position} / ${r.length}`);
+  const num = (v) => (typeof v === "number" ? v : 0);
+  text("tl-offset", `${num(r.offset_s).toFixed(1)} s / ${num(r.duration_s).toFixed(1)} s`);
+  text("tl-speed", `${num(r.speed)}x`);
+  const slider = $("tl-slider");
+  slider.max = String(Math.max(num(r.duration_s), 0.1));
+  if (!sliding) slider.value = String(num(r.offset_s));
+  const allowed = r.control !== false && g.alive;
+  for (const b of box.querySelectorAll("button, select, input")) b.disabled = !allowed;
+  if (r.control === false) text("tl-reply", "this gateway takes no commands (start it with --control)");
+}
+
+function command(cmd, arg) {
+  const g = currentGateway();
+  if (!g) return;
+  text("tl-reply", `${cmd}...`);
+  fetch("/control", {
+    method: "POST", headers: { "Content-Type": "application/json" },
+    body: JSON.stringify({ gateway: g.name, command: cmd, arg: arg === undefined ? null : arg }),
+  }).then((r) => r.json().catch(() => ({ ok: false, error: `HTTP ${r.status}` })))
+    .then((j) => text("tl-reply", j.ok ? `${cmd}: ${JSON.stringify(j.reply)}` : `refused: ${j.error}`))
+    .catch((e) => text("tl-reply", `failed: ${e}`));
+}
+
+function wireTimeline() {
+  $("tl-pause").addEventListener("click", () => command("pause"));
+  $("tl-resume").addEventListener("click", () => command("resume"));
+  $("tl-step").addEventListener("click", () => command("step", 1));
+  $("tl-speed-choice").addEventListener("change", (e) => command("speed", Number(e.target.value)));
+  const slider = $("tl-slider");
+  slider.addEventListener("input", () => { sliding = true; });
+  slider.addEventListener("change", () => { sliding = false; command("seek", Number(slider.value)); });
+  $("plot-add").addEventListener("click", () => addPlot($("plot-field").value));
 }
 
 // The team map's named values (frames carry them as `named` when a map is known), one row
@@ -268,7 +522,9 @@ function renderConflict() {
 function render() {
   dirty = false;
   // Each part on its own: a message the page cannot draw leaves the rest of the page working.
-  for (const part of [renderRc, renderOi, renderLink, renderNamed]) {
+  const parts = OVERVIEW ? [renderOverview, renderPicker]
+    : [renderRc, renderOi, renderLink, renderNamed, drawPlots, renderTimeline, renderPicker];
+  for (const part of parts) {
     try { part(); } catch (err) { console.error(err); }
   }
 }
@@ -278,9 +534,22 @@ function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(render);
 function accept(msg) {
   if (msg && typeof msg.status === "string") { serverStatus = msg.status; checkStale(); return; }
   if (msg && "conflict" in msg) { conflict = msg.conflict; renderConflict(); return; }
+  if (msg && msg.history && typeof msg.history === "object") { acceptHistory(msg.history); return; }
   if (!msg || typeof msg.frame !== "string") return;
-  if (latest.status && latest.status.team !== msg.team) battery.length = 0;  // a new robot
+  if (PAGE_TEAM !== null && msg.team !== PAGE_TEAM) return;
+  if (latest.status && latest.status.team !== msg.team) {  // a new robot
+    battery.length = 0;
+    for (const p of plots) p.points.length = 0;
+  }
+  shownTeam = msg.team;
+  const hadNamed = !!latest[msg.frame] && Array.isArray(latest[msg.frame].named);
   latest[msg.frame] = msg;
+  if (!hadNamed && Array.isArray(msg.named)) fillFieldChoice();
+  for (const p of plots) {
+    if (p.kind !== msg.frame) continue;
+    const v = valueAt(msg, p.path);
+    if (v !== null) keep(p.points, msg.server_time_ms, v);
+  }
   if (typeof msg.server_time_ms === "number") lastFrameMs = Math.max(lastFrameMs || 0, msg.server_time_ms);
   if (msg.frame === "status") {
     battery.push([msg.server_time_ms, msg.main_battery_volts, msg.backup_battery_volts]);
@@ -289,7 +558,16 @@ function accept(msg) {
   schedule();
 }
 
+// The gateway's history reached the server: the battery plot from it, the other plots again.
+function acceptHistory(h) {
+  if (h.team !== shownTeam) return;
+  if (Array.isArray(h.battery)) { battery.length = 0; for (const p of h.battery) battery.push(p); }
+  for (const p of plots) if (p.kind === h.kind) fetchSeries(p);
+  schedule();
+}
+
 function checkStale() {
+  if (OVERVIEW) { renderOverview(); renderPicker(); return; }
   const state = $("state");
   let s, label;
   if (lastFrameMs === null) { s = "waiting"; label = serverStatus || "waiting for data"; }
@@ -313,7 +591,8 @@ function checkStale() {
 }
 
 function connect() {
-  const es = new EventSource("/events");
+  const es = new EventSource(OVERVIEW ? "/events?view=overview"
+    : PAGE_TEAM !== null ? `/events?team=${PAGE_TEAM}` : "/events");
   es.addEventListener("snapshot", (e) => {
     const snap = JSON.parse(e.data);
     clockOffset = snap.server_time_ms - Date.now();
@@ -328,6 +607,12 @@ function connect() {
       lastFrameMs = Math.max(lastFrameMs || 0, msg.server_time_ms);
     }
     gateways = snap.gateways;
+    robots = Array.isArray(snap.robots) ? snap.robots : [];
+    if (snap.fields && typeof snap.fields === "object") fields = snap.fields;
+    if (typeof snap.step_ms === "number") PLOT_STEP_MS = snap.step_ms;
+    if (PAGE_TEAM === null && typeof snap.team === "number") shownTeam = snap.team;
+    fillFieldChoice();
+    for (const p of plots) { p.points.length = 0; fetchSeries(p); }
     conflict = snap.conflict || null;
     renderConflict();
     checkStale();
@@ -335,9 +620,16 @@ function connect() {
   });
   es.addEventListener("message", (e) => accept(JSON.parse(e.data)));
   es.addEventListener("gateways", (e) => { gateways = JSON.parse(e.data); schedule(); });
+  es.addEventListener("robots", (e) => { robots = JSON.parse(e.data); schedule(); });
   // EventSource reconnects by itself; staleness shows meanwhile.
 }
 
+if (OVERVIEW) {
+  document.body.classList.add("overview");
+  $("overview-view").hidden = false;
+  for (const id of ["team", "channel", "plots-view"]) $(id).hidden = true;
+}
 build();
+wireTimeline();
 connect();
 setInterval(checkStale, 250);

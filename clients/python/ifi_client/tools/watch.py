@@ -371,12 +371,15 @@ class AllView(View):
         alarms = " ".join(f"\x1b[41;97m {a.upper()} \x1b[0m" for a in card.alarms)
         gw = (f"{clean(card.gateway)} {card.link}" if card.gateway is not None
               else "no gateway health")
-        text = (f"team {card.team:<4d}  {card.mode:<2}  main {volts(card.main_volts)} "
+        state = "STALE" if card.stale else "live "
+        text = (f"team {card.team:<4d}  {state}  {card.mode:<2}  main {volts(card.main_volts)} "
                 f"{spark(card.trend[-TREND_POINTS:]):<{TREND_POINTS}}  backup "
-                f"{volts(card.backup_volts)}  {card.rate_hz:5.1f}/s  {age:5.1f} s  {gw}")
+                f"{volts(card.backup_volts)}  {card.rate_hz:5.1f}/s  {age:5.1f} s  ")
         if card.stale:  # its last word, greyed, as the overview page does
-            return f"{GREY}{text}  STALE{RESET}" + (f"  {alarms}" if alarms else "")
-        return text + (f"  {alarms}" if alarms else "")
+            text = f"{GREY}{text}{RESET}"
+        # Alarms before the gateway: on a narrow terminal the name is what gets cut.
+        return text + (f"{alarms}  " if alarms else "") + (f"{GREY}{gw}{RESET}" if card.stale
+                                                           else gw)
 
     def render(self, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1]) -> list[str]:
         now = time.time()

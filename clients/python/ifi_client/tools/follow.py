@@ -193,10 +193,12 @@ class Robots:
         mode = (gw.detected_mode.upper() if gw is not None and gw.detected_mode in ("rc", "oi")
                 else "OI" if isinstance(newest, OiFrame) else "RC" if newest is not None
                 else "?")
-        recent = [t for t in r.arrivals if now - t <= RATE_WINDOW_S]
+        stale = now - r.last_at > self.stale_s
+        # Stale, the rate is 0 now, whatever the last window held.
+        recent = [t for t in r.arrivals if now - t <= RATE_WINDOW_S] if not stale else []
         return Card(
             team=r.team, channel=newest.channel if newest is not None else None,
-            stale=now - r.last_at > self.stale_s, last_at=r.last_at, mode=mode,
+            stale=stale, last_at=r.last_at, mode=mode,
             main_volts=_finite(st.main_battery_volts) if isinstance(st, StatusFrame) else None,
             backup_volts=(_finite(st.backup_battery_volts) if isinstance(st, StatusFrame)
                           else None),

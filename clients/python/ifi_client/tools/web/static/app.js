@@ -383,7 +383,7 @@ function renderOverview() {
       el("span", "link", r.link + (r.source_state ? ` · ${r.source_state}` : "")));
     const rate = el("div", "row muted");
     const age = Math.max(0, now - r.last_ms) / 1000;
-    rate.append(el("span", "rate", `${r.rate_hz.toFixed(1)} frames/s`),
+    rate.append(el("span", "rate", cardStale(r) ? "no frames" : `${r.rate_hz.toFixed(1)} frames/s`),
       el("span", "age", `${age.toFixed(1)} s ago`));
     a.append(h, v, sparkline(r.trend), chips, gw, rate);
     return a;

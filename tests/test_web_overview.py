@@ -120,17 +120,17 @@ def test_a_page_opened_late_shows_history_at_once(tmp_path, chromium) -> None:
     browser = chromium
     zport = free_port()
     router = zenoh.open(router_config(zport))
-    gw = team_gateway(tmp_path, zport, 4444)
+    gw = team_gateway(tmp_path, zport, 4000)
     web = None
     try:
         with client(zport) as c:
-            wait_for(lambda: c.latest("status", 4444, timeout=1.0), 30, "the gateway's frames")
+            wait_for(lambda: c.latest("status", 4000, timeout=1.0), 30, "the gateway's frames")
             started = time.time()
             wait_for(lambda: time.time() - started > 25, 30, "25 s of data at the gateway")
-            got = c.history("legacy", 4444, since=60.0)
+            got = c.history("legacy", 4000, since=60.0)
             assert got and isinstance(got[0], LegacyFrame)
         web = Web(zport)  # ifi-web itself starts late too: all it shows comes from history
-        browser.get(web.url.rstrip("/") + "/team/4444")
+        browser.get(web.url.rstrip("/") + "/team/4000")
         wait_for(lambda: state_of(browser) == "live", 30, "the page going live")
         span = lambda: browser.execute_script(  # noqa: E731
             "return battery.length ? battery[battery.length - 1][0] - battery[0][0] : 0")
@@ -143,7 +143,7 @@ def test_a_page_opened_late_shows_history_at_once(tmp_path, chromium) -> None:
         wait_for(lambda: (plot_state(browser, "legacy/pwm/1") or {}).get("span", 0) > 20_000,
                  15, "the PWM plot filled from history")
         series = json.loads(urllib.request.urlopen(
-            f"http://127.0.0.1:{web.http}/series?team=4444&field=legacy/pwm/1",
+            f"http://127.0.0.1:{web.http}/series?team=4000&field=legacy/pwm/1",
             timeout=10).read())
         times = [t for t, _ in series["points"]]
         assert all(b - a >= 500 for a, b in itertools.pairwise(times))

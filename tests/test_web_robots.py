@@ -217,11 +217,20 @@ def test_history_fills_a_page_opened_late_once_per_team_and_kind(hub: Hub,
     assert "history/status" not in page.take()
 
 
-def test_series_are_kept_for_a_few_teams_only(hub: Hub, clock: Clock) -> None:
+def test_series_and_history_queries_are_bounded(hub: Hub, clock: Clock) -> None:
+    asked: list[tuple[int, str]] = []
+    hub.history_from(lambda team, kind: asked.append((team, kind)))
     for team in range(10):
         hub.open_page(Page(team=team))
     assert len(hub.series) == hub_module.MAX_SERIES_TEAMS
     assert list(hub.series) == list(range(10 - hub_module.MAX_SERIES_TEAMS, 10))
+    assert len(asked) == hub.history_pending == hub_module.MAX_HISTORY_PENDING
+    for team, kind in list(asked):  # answered (or failed: nothing)
+        hub.on_history(team, kind, [])
+    hub.expire()  # the ones that waited are asked now, for the teams still kept
+    kept = set(hub.series)
+    assert {t for t, _ in asked[hub_module.MAX_HISTORY_PENDING:]} <= kept
+    assert len(asked) > hub_module.MAX_HISTORY_PENDING
 
 
 # -- the HTTP endpoints, in process -------------------------------------------------------------

@@ -177,7 +177,7 @@ async def _run(args: argparse.Namespace, hub: Hub, client: Client,
                 msgs = fut.result()
             except Exception as e:  # no history (an older gateway, a timeout): plots fill live
                 hub.drop(f"history of team {team} {kind}: {type(e).__name__}: {e}"[:200])
-                return
+                msgs = []
             hub.on_history(team, kind, msgs)
 
         fut = loop.run_in_executor(None, lambda: client.history(kind, team,

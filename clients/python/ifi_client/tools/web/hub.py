@@ -45,6 +45,7 @@ BATTERY_HISTORY_S = HISTORY_S
 PLOT_STEP_MS = 500.0  # one plot row per half second at most
 MAX_ROWS = int(HISTORY_S * 1000 / PLOT_STEP_MS) + 8  # the count bound beside the time bound
 MAX_SERIES_TEAMS = 4  # teams whose plot series are kept (the ones looked at lately)
+MAX_HISTORY_PENDING = 8  # history queries in flight; more wait for the next second
 STALE_MS = 1500  # the page's stale limit; sent with every snapshot
 MAX_MESSAGE_JSON = 64 * 1024  # a real health message is ~1.5 kB, a frame ~1 kB
 MAX_GATEWAYS = 16  # gateways kept in the table; beyond that the longest gone is forgotten
@@ -212,6 +213,7 @@ class Hub:
             collections.OrderedDict())
         self._ask_history: Callable[[int, str], Any] | None = None
         self._asked: set[tuple[int, str]] = set()
+        self.history_pending = 0  # queries asked and not answered yet
         self.gateways: dict[str, GatewayState] = {}
         self._gateways_json: str | None = None
         self._robots_json: str | None = None
@@ -289,11 +291,14 @@ class Hub:
             self._ask(team)
 
     def _ask(self, team: int) -> None:
+        """Ask the history of each of the team's kinds not asked yet, while fewer than
+        ``MAX_HISTORY_PENDING`` are in flight (the rest at the next ``expire``)."""
         if self._ask_history is None:
             return
         for kind in PLOT_FIELDS:
-            if (team, kind) not in self._asked:
+            if (team, kind) not in self._asked and self.history_pending < MAX_HISTORY_PENDING:
                 self._asked.add((team, kind))
+                self.history_pending += 1
                 self._ask_history(team, kind)
 
     def want_series(self, team: int) -> dict[str, Series]:
@@ -316,8 +321,10 @@ class Hub:
         return rx_time_ns / 1e6 + (offset if offset is not None else 0.0)
 
     def on_history(self, team: int, kind: str, messages: Iterable[Any]) -> None:
-        """The gateway's history of ``team``'s ``kind`` frames: the series get what came
-        before their first row, and the pages of that team are told."""
+        """The gateway's history of ``team``'s ``kind`` frames (the answer to one
+        ``ask_history``; empty if it failed): the series get what came before their first
+        row, and the pages of that team are told."""
+        self.history_pending = max(0, self.history_pending - 1)
         series = self.series.get(team)
         if series is None or kind not in series:
             return
@@ -486,6 +493,8 @@ class Hub:
             self._gateways_changed()
         for team in self.robots.expire(self._wall()):
             self.teams.pop(team, None)
+        for team in list(self.series):  # history that could not be asked yet
+            self._ask(team)
         self._robots_changed()
         self.refresh_conflict()
 

@@ -551,7 +551,8 @@ function accept(msg) {
     if (v !== null) keep(p.points, msg.server_time_ms, v);
   }
   if (typeof msg.server_time_ms === "number") lastFrameMs = Math.max(lastFrameMs || 0, msg.server_time_ms);
-  if (msg.frame === "status") {
+  const lastKept = battery.length ? battery[battery.length - 1][0] : -Infinity;
+  if (msg.frame === "status" && msg.server_time_ms - lastKept >= PLOT_STEP_MS) {
     battery.push([msg.server_time_ms, msg.main_battery_volts, msg.backup_battery_volts]);
     while (battery.length && msg.server_time_ms - battery[0][0] > PLOT_WINDOW_MS) battery.shift();
   }

@@ -359,6 +359,33 @@ function el(tag, cls, txt) {
 
 const volts = (v) => (typeof v === "number" ? `${v.toFixed(2)} V` : "-");
 
+// Each card is built once and then updated in place (a link rebuilt under the pointer would
+// lose its click); nodes move only when the order changes.
+const cardEls = new Map();  // team -> {a, fields...}
+
+function cardFor(team) {
+  let c = cardEls.get(team);
+  if (c) return c;
+  const a = el("a", "card");
+  a.href = `/team/${team}`;
+  a.dataset.team = String(team);
+  const h = el("h3");
+  c = { a, team: el("span", "team", `team ${team}`), mode: el("span", "mode"),
+    main: el("span", "main"), backup: el("span", "backup muted"), chips: el("div", "chips"),
+    gw: el("span", "gw"), link: el("span", "link"), rate: el("span", "rate"),
+    age: el("span", "age"), spark: sparkline([]), trendKey: "" };
+  h.append(c.team, c.mode);
+  const v = el("div", "row volts");
+  v.append(c.main, c.backup);
+  const gw = el("div", "row muted");
+  gw.append(c.gw, c.link);
+  const rate = el("div", "row muted");
+  rate.append(c.rate, c.age);
+  a.append(h, v, c.spark, c.chips, gw, rate);
+  cardEls.set(team, c);
+  return c;
+}
+
 function renderOverview() {
   if (!OVERVIEW) return;
   // Live first, then stale, each by team: the server's rule, applied with this page's clock
@@ -367,27 +394,33 @@ function renderOverview() {
   const box = $("cards");
   $("no-robots").hidden = cards.length > 0;
   const now = serverNow();
-  box.replaceChildren(...cards.map((r) => {
-    const a = el("a", "card");
-    a.href = `/team/${r.team}`;
-    a.dataset.team = String(r.team);
-    a.dataset.state = cardStale(r) ? "stale" : "live";
-    const h = el("h3");
-    h.append(el("span", "team", `team ${r.team}`), el("span", "mode", r.mode));
-    const v = el("div", "row volts");
-    v.append(el("span", "main", volts(r.main_volts)), el("span", "backup muted", `backup ${volts(r.backup_volts)}`));
-    const chips = el("div", "chips");
-    for (const name of r.alarms) chips.appendChild(el("span", "chip", name.toUpperCase()));
-    const gw = el("div", "row muted");
-    gw.append(el("span", "gw", r.gateway === null ? "no gateway health" : r.gateway),
-      el("span", "link", r.link + (r.source_state ? ` · ${r.source_state}` : "")));
-    const rate = el("div", "row muted");
-    const age = Math.max(0, now - r.last_ms) / 1000;
-    rate.append(el("span", "rate", cardStale(r) ? "no frames" : `${r.rate_hz.toFixed(1)} frames/s`),
-      el("span", "age", `${age.toFixed(1)} s ago`));
-    a.append(h, v, sparkline(r.trend), chips, gw, rate);
-    return a;
-  }));
+  const teams = new Set(cards.map((r) => r.team));
+  for (const [team, c] of cardEls) if (!teams.has(team)) { c.a.remove(); cardEls.delete(team); }
+  cards.forEach((r, i) => {
+    const c = cardFor(r.team);
+    const stale = cardStale(r);
+    c.a.dataset.state = stale ? "stale" : "live";
+    c.mode.textContent = clean(String(r.mode));
+    c.main.textContent = volts(r.main_volts);
+    c.backup.textContent = `backup ${volts(r.backup_volts)}`;
+    const chips = r.alarms.map((n) => clean(String(n)).toUpperCase()).join("|");
+    if (c.chips.dataset.key !== chips) {
+      c.chips.dataset.key = chips;
+      c.chips.replaceChildren(...r.alarms.map((n) => el("span", "chip", String(n).toUpperCase())));
+    }
+    const trendKey = r.trend.join(",");
+    if (trendKey !== c.trendKey) {
+      const spark = sparkline(r.trend);
+      c.spark.replaceWith(spark);
+      c.spark = spark;
+      c.trendKey = trendKey;
+    }
+    c.gw.textContent = clean(r.gateway === null ? "no gateway health" : String(r.gateway));
+    c.link.textContent = clean(r.link + (r.source_state ? ` · ${r.source_state}` : ""));
+    c.rate.textContent = stale ? "no frames" : `${r.rate_hz.toFixed(1)} frames/s`;
+    c.age.textContent = `${(Math.max(0, now - r.last_ms) / 1000).toFixed(1)} s ago`;
+    if (box.children[i] !== c.a) box.insertBefore(c.a, box.children[i] || null);
+  });
   const live = cards.filter((r) => !cardStale(r)).length;
   const state = $("state");
   const s = cards.length === 0 ? "waiting" : live ? "live" : "stale";

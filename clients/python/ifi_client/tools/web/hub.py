@@ -26,6 +26,7 @@ user can choose there (``pin_to``, the page's ``--gateway``), or, pinned, what i
 
 from __future__ import annotations
 
+import array
 import asyncio
 import collections
 import json
@@ -93,13 +94,14 @@ class GatewayState:
     changed_at: float = 0.0  # monotonic time of the last health, token or loss
 
 
-Row = tuple[float, tuple[float, ...], dict[str, float] | None]  # server ms, fields, named
+Row = tuple[float, "array.array[float]", dict[str, float] | None]  # server ms, fields, named
 
 
-def plot_row(frame: Frame) -> tuple[float, ...]:
-    """The frame's plottable values, in the order of ``PLOT_FIELDS[kind]`` (booleans 0/1)."""
+def plot_row(frame: Frame) -> array.array[float]:
+    """The frame's plottable values, in the order of ``PLOT_FIELDS[kind]`` (booleans 0/1):
+    8 bytes a value, where a tuple of floats takes 32."""
     v = values(frame)
-    return tuple(float(v[i]) for _, i in PLOT_FIELDS[frame.FRAME])
+    return array.array("d", [v[i] for _, i in PLOT_FIELDS[frame.FRAME]])
 
 
 def named_numbers(named: list[dict[str, Any]]) -> dict[str, float] | None:

@@ -314,3 +314,14 @@ def test_the_front_page_is_the_overview_once_two_robots_are_heard(
         assert (await c.get("/series?team=2&field=status/x")).status == 404
 
     _serve(hub, check)
+
+
+def test_watch_all_cleans_the_gateway_name_from_the_network() -> None:
+    view = AllView()
+    now = __import__("time").time()
+    view.on_health(dataclasses.replace(HEALTH, name="evil\u202egw\x1b]0;x\x07",
+                                       team=STATUS.team, time_ns=int(now * 1e9)))
+    view.on_frame(status(STATUS.team, now))
+    (line,) = [line for line in view.render(200, 10) if "team " in line]
+    assert "evilgw]0;x" in line
+    assert "\u202e" not in line and "\x07" not in line and "\x1b]" not in line

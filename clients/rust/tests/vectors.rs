@@ -153,11 +153,11 @@ fn health_serial_fields_are_nil_when_unknown_and_read_back_when_known() {
             (low_latency, timer)
         );
         let doc: serde_json::Map<String, Value> = rmp_serde::from_slice(&payload).unwrap();
-        let last: Vec<&String> = doc.keys().rev().take(2).collect();
+        let last: Vec<&String> = doc.keys().rev().take(3).collect();
         assert_eq!(
             last,
-            ["latency_timer_ms", "serial_low_latency"],
-            "appended last"
+            ["replay", "latency_timer_ms", "serial_low_latency"],
+            "appended last, before replay, which came later still"
         );
         assert_eq!(doc["serial_low_latency"], serde_json::json!(low_latency));
     }

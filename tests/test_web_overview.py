@@ -140,7 +140,7 @@ def test_a_page_opened_late_shows_history_at_once(tmp_path, chromium) -> None:
         assert n <= span() / 500 + 5, (n, span())
         Select(browser.find_element(By.ID, "plot-field")).select_by_value("legacy/pwm/1")
         browser.find_element(By.ID, "plot-add").click()
-        wait_for(lambda: (plot_state(browser, "legacy/pwm/1") or {}).get("span", 0) > 20_000,
+        wait_for(lambda: ((plot_state(browser, "legacy/pwm/1") or {}).get("span") or 0) > 20_000,
                  15, "the PWM plot filled from history")
         series = json.loads(urllib.request.urlopen(
             f"http://127.0.0.1:{web.http}/series?team=4000&field=legacy/pwm/1",

@@ -10,7 +10,8 @@ One entry a packet: (publish time, team, kind, frame message, raw message), so t
 one append on the live path. Bounded twice: by age (``seconds``) and by count (``seconds``
 times ``MAX_RATE``, the most packets a second a 19200-baud line can carry), so a replay at
 ``--speed max`` or a flood of teams cannot grow it further. At 40 packets a second the default
-5 minutes hold 12,000 packets, about 6 MB; the count bound caps it near 11 MB whatever arrives.
+5 minutes hold 12,000 packets, about 9 MB (a packet's two messages are about 580 bytes); the
+count bound caps it near 17 MB whatever arrives.
 
 Pure: no Zenoh, no clock of its own (times come in with each call).
 """

@@ -158,7 +158,7 @@ def add_serve_parser(sub: Any) -> None:
                    metavar="S",
                    help="keep the last S seconds of every frame key for time-range queries "
                         f"(default {history.DEFAULT_SECONDS:.0f}; 0 turns it off; at most "
-                        f"{history.MAX_RATE} packets a second, about 20 kB a second at 40 Hz)")
+                        f"{history.MAX_RATE} packets a second, about 30 kB a second at 40 Hz)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     p.add_argument("--confirm", action="store_true",
                    help="publish a packet only once the next one's marker confirms its boundary "

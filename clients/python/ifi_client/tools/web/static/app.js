@@ -479,7 +479,7 @@ function command(cmd, arg) {
     method: "POST", headers: { "Content-Type": "application/json" },
     body: JSON.stringify({ gateway: g.name, command: cmd, arg: arg === undefined ? null : arg }),
   }).then((r) => r.json().catch(() => ({ ok: false, error: `HTTP ${r.status}` })))
-    .then((j) => text("tl-reply", j.ok ? `${cmd}: ${JSON.stringify(j.reply)}` : `refused: ${j.error}`))
+    .then((j) => text("tl-reply", j.ok ? `${cmd}: ${clean(String((j.reply && j.reply.message) || "done"))}` : `refused: ${clean(String(j.error))}`))
     .catch((e) => text("tl-reply", `failed: ${e}`));
 }
 

@@ -27,6 +27,7 @@ from ifi_client.tools.decode import (
     EXIT_SKIPPED,
     add_confirm_argument,
     add_hint_arguments,
+    add_limit_arguments,
     decode_file,
     empty_input,
     report,
@@ -87,6 +88,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="no summary or progress on stderr")
     add_confirm_argument(p)
     add_hint_arguments(p)
+    add_limit_arguments(p)
     p.add_argument("--accept", action="store_true",
                    help="write FILE.expected.jsonl beside a capture: its frames and final "
                         "counters, the output tests/test_captures.py compares against")
@@ -129,7 +131,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
     if args.format == "jsonl" and team_map is None:
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
                               args.confirm, damage, progress=not args.quiet,
-                              prog="ifi-gateway", team=args.team, channel=args.channel)
+                              prog="ifi-gateway", team=args.team, channel=args.channel,
+                              max_bytes=args.max_bytes, seconds=args.seconds)
         return report("ifi-gateway", args.file, decoder, damage, args.quiet)
     from gateway import export
 
@@ -157,7 +160,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
         build = wire.packets if args.format == "csv" and team_map is None else None
         decoder = decode_file(args.file, write, args.source, args.battery_scale,
                               args.confirm, damage=damage, build=build,
-                              progress=not args.quiet, team=args.team, channel=args.channel)
+                              progress=not args.quiet, team=args.team, channel=args.channel,
+                              max_bytes=args.max_bytes, seconds=args.seconds)
         done = True
     except CaptureError as e:
         raise UsageError(str(e)) from None

@@ -80,6 +80,42 @@ def test_dev_zero_is_read_within_bounds_and_said(tmp_path: Path) -> None:
     assert isinstance(damage[0], InputStopped) and damage[0].read == 100_000
 
 
+@pytest.mark.e2e
+@pytest.mark.parametrize("command", [["gateway", "decode"], ["ifi_client.tools.decode"]])
+def test_decode_takes_its_limits_from_the_command_line(command: list[str], tmp_path) -> None:
+    """``--max-bytes`` bounds an endless input, said in one line; a FIFO whose writer goes
+    quiet stops at ``--seconds``, and the packets before it are decoded."""
+    out = tmp_path / "zero.jsonl"
+    p = decode(*command, "/dev/zero", "--max-bytes", "52000", "-o", str(out))
+    err = p.stderr.decode()
+    assert "read 52000 bytes, then stopped (at most 52000 bytes)" in err, err
+    assert p.returncode == 1 and "Traceback" not in err
+    fifo = tmp_path / "port"
+    os.mkfifo(fifo)
+    sim = Simulator()
+    sent = b"".join(sim.packet(i) for i in range(40))
+    done = threading.Event()
+
+    def writer() -> None:  # 40 packets, then the line goes quiet with the FIFO held open
+        with open(fifo, "wb") as fh:
+            fh.write(sent)
+            fh.flush()
+            done.wait(60)
+
+    t = threading.Thread(target=writer, daemon=True)
+    t.start()
+    try:
+        p = decode(*command, str(fifo), "--seconds", "1", "-o", str(out))
+    finally:
+        done.set()
+        t.join(timeout=5)
+    err = p.stderr.decode()
+    assert "is a FIFO, not a file" in err and "after 1 s" in err, err
+    assert len(out.read_text().splitlines()) == 40
+    bad = decode(*command, "/dev/zero", "--max-bytes", "5")
+    assert bad.returncode == 2 and len(bad.stderr.decode().strip().splitlines()) == 1
+
+
 @pytest.mark.slow  # waits for its deadline
 def test_a_fifo_with_a_silent_writer_stops_at_its_deadline(tmp_path: Path) -> None:
     fifo = tmp_path / "port"

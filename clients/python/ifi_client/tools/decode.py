@@ -21,10 +21,11 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any, BinaryIO
 
 from ifi_client.protocol import wire
-from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, SourceMode
+from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE, PACKET_SIZE, SourceMode
 from ifi_client.protocol.messages import Event, Frame
 from ifi_client.protocol.recording import (
     MAGIC,
+    STREAM_MAX_BYTES,
     CaptureError,
     Damage,
     Reset,
@@ -63,7 +64,8 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
                 confirm: bool = True,
                 damage: list[Damage] | None = None,
                 build: Builder | None = None, progress: bool = False,
-                team: int | None = None, channel: int | None = None) -> StreamDecoder:
+                team: int | None = None, channel: int | None = None,
+                max_bytes: int | None = None, seconds: float | None = None) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
     decoder's sync, as it did live. Nothing waits on a file, so by default each packet's
@@ -72,13 +74,14 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
     ``damage``. With ``build``, ``on_frame`` gets what it makes of each packet instead of a
     frame. With ``progress``, a long decode shows a bar (``progress_bar``). ``team`` (and
     ``channel``): the team to expect, which settles phases that fit equally (an OI at rest).
-    Raises CaptureError for a file that cannot be read."""
+    ``max_bytes`` and ``seconds`` bound an input that is not a regular file (a FIFO, a
+    device; ``read_chunks``). Raises CaptureError for a file that cannot be read."""
     decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm,
                             build=build, team=team, channel=channel)
     bar = progress_bar(path, progress)
     pending = 0
     try:
-        for t, data in read_chunks(path, damage):
+        for t, data in read_chunks(path, damage, max_bytes=max_bytes, seconds=seconds):
             if isinstance(data, Reset):
                 items = decoder.reset()
             else:
@@ -154,6 +157,18 @@ def add_hint_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the radio channel to expect, with --team")
 
 
+def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--max-bytes`` and ``--seconds``: where an endless input (a FIFO, a device) stops."""
+    parser.add_argument("--max-bytes", type=int_range(PACKET_SIZE, 2**40, "max-bytes"),
+                        metavar="N",
+                        help="an input that is not a regular file (a FIFO, a device) stops "
+                             f"after N bytes (default {STREAM_MAX_BYTES // 2**20} MB); "
+                             "a file is read to its end")
+    parser.add_argument("--seconds", type=positive_float, metavar="S",
+                        help="an input that is not a regular file stops after S seconds "
+                             "(default: no limit)")
+
+
 def add_confirm_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-confirm", dest="confirm", action="store_false",
                         help="emit each packet on its 26th byte as the live path does, without "
@@ -219,7 +234,8 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
                 battery_scale: float, confirm: bool = True,
                 damage: list[Damage] | None = None, progress: bool = False,
                 prog: str = "ifi-decode", team: int | None = None,
-                channel: int | None = None) -> StreamDecoder:
+                channel: int | None = None, max_bytes: int | None = None,
+                seconds: float | None = None) -> StreamDecoder:
     """Decode ``path`` to JSON lines in ``output`` (stdout when None; a file only once
     whole)."""
     build = wire.json_lines(battery_scale)
@@ -228,12 +244,14 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
             try:
                 return decode_file(path, sys.stdout.buffer.write, source, battery_scale,
                                    confirm, damage, build=build, progress=progress,
-                                   team=team, channel=channel)
+                                   team=team, channel=channel, max_bytes=max_bytes,
+                                   seconds=seconds)
             finally:
                 sys.stdout.buffer.flush()
         with whole_or_absent(output, prog) as out:
             return decode_file(path, out.write, source, battery_scale, confirm, damage,
-                               build=build, progress=progress, team=team, channel=channel)
+                               build=build, progress=progress, team=team, channel=channel,
+                               max_bytes=max_bytes, seconds=seconds)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except BrokenPipeError:
@@ -253,6 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="no summary or progress on stderr")
     add_confirm_argument(ap)
     add_hint_arguments(ap)
+    add_limit_arguments(ap)
 
     def decode() -> int:
         args = ap.parse_args(argv)
@@ -263,7 +282,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         damage: list[Damage] = []
         decoder = write_jsonl(args.file, args.output, args.source, args.battery_scale,
                               args.confirm, damage, progress=not args.quiet,
-                              team=args.team, channel=args.channel)
+                              team=args.team, channel=args.channel,
+                              max_bytes=args.max_bytes, seconds=args.seconds)
         return report("ifi-decode", args.file, decoder, damage, args.quiet)
 
     return run("ifi-decode", decode)

@@ -325,3 +325,23 @@ def test_watch_all_cleans_the_gateway_name_from_the_network() -> None:
     (line,) = [line for line in view.render(200, 10) if "team " in line]
     assert "evilgw]0;x" in line
     assert "\u202e" not in line and "\x07" not in line and "\x1b]" not in line
+
+
+def test_the_overview_trend_of_a_robot_just_seen_fills_from_history(hub: Hub,
+                                                                    clock: Clock) -> None:
+    asked: list[tuple[int, str]] = []
+    hub.history_from(lambda team, kind: asked.append((team, kind)))
+    hub.on_frame(_status_at(clock, 0, 12.0))  # the front page follows it: every kind asked
+    assert asked.count((1234, "status")) == 1  # the series' answer fills the trend too
+    hub.on_frame(status(4000, clock.wall))  # a second robot, not followed: its trend only
+    hub.on_frame(_status_at(clock, 0.025, 12.0))
+    assert [a for a in asked if a[0] == 4000] == [(4000, "status")]
+    assert asked.count((1234, "status")) == 1
+    history = [_status_at(clock, -120 + i * 0.025, 11.0) for i in range(4800)]
+    hub.on_history(1234, "status", history)
+    card = next(c for c in hub.cards() if c["team"] == 1234)
+    trend = card["trend"]
+    assert len(trend) == follow.TREND_S / follow.TREND_STEP_S + 1  # a whole minute at once
+    assert trend[-1] == 12.0 and set(trend[:-1]) == {11.0}
+    hub.on_history(1234, "status", history)  # again: nothing older than what is there
+    assert next(c for c in hub.cards() if c["team"] == 1234)["trend"] == trend

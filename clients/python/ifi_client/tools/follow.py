@@ -168,6 +168,22 @@ class Robots:
                 robot.trend.append((at, main, backup))
         return robot
 
+    def seed_trend(self, team: int, points: Iterable[tuple[float, float, float]]) -> bool:
+        """Fill the robot's trend from before it was first seen here (the gateway's history:
+        ``(read at, main, backup)``, wall seconds): points older than its first, one every
+        ``TREND_STEP_S``. Whether any was added."""
+        robot = self.robots.get(team)
+        if robot is None:
+            return False
+        first = robot.trend[0][0] if robot.trend else math.inf
+        older: list[tuple[float, float, float]] = []
+        for p in sorted(points):
+            if p[0] <= first - TREND_STEP_S and (not older or p[0] - older[-1][0] >= TREND_STEP_S):
+                older.append(p)
+        if older:
+            robot.trend = collections.deque([*older, *robot.trend], maxlen=robot.trend.maxlen)
+        return bool(older)
+
     def expire(self, now: float) -> list[int]:
         """Forget robots silent for ``keep_s`` (``now`` in wall seconds): their teams."""
         old = [t for t, r in self.robots.items() if now - r.last_at > self.keep_s]

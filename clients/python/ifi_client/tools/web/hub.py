@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ifi_client.protocol.fields import BOOLEAN, DOUBLE, FIELDS, INT, values
-from ifi_client.protocol.messages import Frame, Health, json_dict
+from ifi_client.protocol.messages import Frame, Health, StatusFrame, json_dict
 from ifi_client.tools.follow import GatewaySeen, Robots, TeamFollower
 from ifi_client.tools.maparg import named_payload
 
@@ -215,6 +215,7 @@ class Hub:
             collections.OrderedDict())
         self._ask_history: Callable[[int, str], Any] | None = None
         self._asked: set[tuple[int, str]] = set()
+        self._trend_asked: set[int] = set()  # robots whose overview trend history was asked
         self.history_pending = 0  # queries asked and not answered yet
         self.gateways: dict[str, GatewayState] = {}
         self._gateways_json: str | None = None
@@ -303,6 +304,19 @@ class Hub:
                 self.history_pending += 1
                 self._ask_history(team, kind)
 
+    def _ask_trend(self, team: int) -> None:
+        """A robot just seen: its overview trend from the gateway's history of status frames
+        (once per robot, within the same ``MAX_HISTORY_PENDING``; the rest at ``expire``)."""
+        if (self._ask_history is None or team in self._trend_asked
+                or self.history_pending >= MAX_HISTORY_PENDING):
+            return
+        if (team, "status") in self._asked:  # the series' answer fills the trend too
+            self._trend_asked.add(team)
+            return
+        self._trend_asked.add(team)
+        self.history_pending += 1
+        self._ask_history(team, "status")
+
     def want_series(self, team: int) -> dict[str, Series]:
         """The team's series, kept from now on (the least lately wanted make room)."""
         s = self.series.get(team)
@@ -327,6 +341,14 @@ class Hub:
         ``ask_history``; empty if it failed): the series get what came before their first
         row, and the pages of that team are told."""
         self.history_pending = max(0, self.history_pending - 1)
+        messages = list(messages)
+        if kind == "status" and self.robots.seed_trend(team, (
+                (self._history_ms(team, m.rx_time_ns) / 1000, m.main_battery_volts,
+                 m.backup_battery_volts) for m in messages
+                if isinstance(m, StatusFrame) and m.team == team
+                and math.isfinite(m.main_battery_volts)
+                and math.isfinite(m.backup_battery_volts))):
+            self._robots_changed()
         series = self.series.get(team)
         if series is None or kind not in series:
             return
@@ -389,6 +411,7 @@ class Hub:
         followed = self.follower.accept(team, self._mono())
         if followed and team != previous:
             self.want_series(team)
+        self._ask_trend(team)
         tp = self.teams.setdefault(team, TeamPage())
         tp.latest[msg.FRAME] = text
         tp.latest_obj[msg.FRAME] = payload
@@ -497,6 +520,9 @@ class Hub:
             self.teams.pop(team, None)
         for team in list(self.series):  # history that could not be asked yet
             self._ask(team)
+        self._trend_asked &= set(self.robots.teams())
+        for team in self.robots.teams():
+            self._ask_trend(team)
         self._robots_changed()
         self.refresh_conflict()
 

@@ -78,7 +78,7 @@ pub use protocol::layout::{Mode, ParseNameError, Source};
 pub use protocol::messages::{
     self, bytes_to_hex, hex_to_bytes, AuxFlags, ExtendedFrame, Frame, FrameKind, Health,
     JoystickPort, Kind, Leds, LegacyFrame, Message, MessageError, OiFrame, PacketCounts, RawPacket,
-    StatusFrame,
+    ReplayState, StatusFrame,
 };
 pub use protocol::names::{self, MapError, NamedValue, TeamMap};
 pub use protocol::packet::{decode_packet, DecodeOptions, PacketError};

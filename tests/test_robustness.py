@@ -207,10 +207,15 @@ def test_hard_damage_on_team_1234_meets_the_targets(source: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="not met yet for the FF phase's own team: measured "
-                   "recall 93.3% (OI) and 97.6% (RC), 5.3% and 1.1% of output matching nothing "
-                   "sent (issue 20)")
 @pytest.mark.parametrize("source", ["oi", "rc"])
 def test_hard_damage_on_team_4095_channel_63_meets_the_targets(source: str) -> None:
+    """The FF phase's own team: a burst of FF bytes reads as its packets, and OI's unplugged
+    ports as its markers; what tells them apart is the packet number (the sync rule)."""
     recall, false = hard_recall(source, 11, PACKETS)
     assert recall >= 0.999 and false <= 0.001
+
+
+def test_hard_damage_on_team_4095_channel_63_is_mostly_recovered() -> None:
+    """The fast tier's small version on the FF phase's team (90% recall before the rule)."""
+    recall, false = hard_recall("oi", 3, 1500)
+    assert recall >= 0.995 and false <= 0.005

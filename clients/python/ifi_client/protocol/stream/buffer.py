@@ -10,10 +10,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ifi_client.protocol.layout import CTRL_A_OFFSET, CTRL_B_OFFSET, CTRL_C_OFFSET
+from ifi_client.protocol.layout import (
+    CTRL_A_OFFSET,
+    CTRL_B_OFFSET,
+    CTRL_C_OFFSET,
+    PACKET_NUMBER_OFFSET,
+)
 from ifi_client.protocol.stream.events import BytesDiscarded
 
 HEADER = CTRL_C_OFFSET + 1  # marker and control bytes: what confirms a boundary
+# ... and the packet number: what confirms one for the FF phase's team, which FF bytes forge
+NUMBERED_HEADER = PACKET_NUMBER_OFFSET + 1
 
 
 def _new_packet_counts() -> dict[str, int]:
@@ -86,6 +93,10 @@ class Buffer:
 
     def _team_at(self, q: int) -> int:
         return (self._buf[q + CTRL_A_OFFSET] & 0x0F) << 8 | self._buf[q + CTRL_B_OFFSET]
+
+    def _marker_at(self, i: int) -> bool:
+        buf = self._buf
+        return i + 1 < len(buf) and buf[i] == 0xFF and buf[i + 1] == 0xFF
 
     def _drop_front(self, keep: int, events: list) -> None:
         """Drop the first ``keep`` bytes (any not yet accounted are discarded)."""

@@ -16,8 +16,12 @@ constant pair). The packet number is evidence only:
   first lock; without that (numbers constant, repeating, counting down, random) it takes
   ``LONG_PACKETS``. Re-locking on the team and channel already proven takes ``LOCK_PACKETS``
   whatever the numbers do; another team takes ``RESOLVE_PACKETS`` counting or ``LONG_PACKETS``.
-  Team 4095 on channel 63 is what a phase of ``FF`` bytes reads: it must count
-  (``RESOLVE_PACKETS``, at most two steps off) and is never backfilled.
+  Team 4095 on channel 63 is what a phase of ``FF`` bytes reads, so for it the number is
+  required: each packet of its runs is numbered 1 to ``MAX_PACKET_STEP`` after the one before
+  (a run of ``FF`` bytes reads one constant number); a first lock takes ``RESOLVE_PACKETS``
+  whose first two steps are equal (a burst a packet before a chain numbered 0 to 7 reads as
+  one more packet, numbered 255); re-locking on it takes ``LOCK_PACKETS`` in step, the first
+  numbered within ``MAX_GAP_PACKETS`` after the last accepted packet.
 * every other candidate marker in the next ``RIVAL_WINDOW`` bytes whose phase holds for
   ``LOCK_PACKETS`` is a rival. Rivals are ranked, over ``RESOLVE_PACKETS`` packets (at least the
   proof's length), by: the proven team and channel, packet numbers stepping by exactly 1, the
@@ -29,17 +33,22 @@ constant pair). The packet number is evidence only:
 * a rejected candidate is retried from its next byte, as rust-mavlink and gpsd do, so a real
   packet hidden behind a false marker is never lost. Hunting emits the whole proven chain at
   once, and backfills packets stranded between the lost lock and the new one (same team and
-  channel, whole packets; for the FF phase's team, numbers between the two locks'), so no packet
-  is lost to locking.
+  channel, whole packets, looked for at every byte; for the FF phase's team, numbers between
+  the two locks'), so no packet is lost to locking. One that runs into the new lock's first
+  packet is taken only when its next marker is where it was due: that first packet lost bytes.
 * Locked: the next packet must start exactly 26 bytes on, with the marker, team and channel
-  (and, fixed ``oi``, the type bits). A repeated or skipped packet number is not a fault. It is
-  emitted the moment its 26th byte arrives. Any failed check drops the lock and hunting resumes
+  (and, fixed ``oi``, the type bits). A repeated or skipped packet number is not a fault, but
+  for the FF phase's team, where a burst of ``FF`` bytes at the next packet's place passes
+  every other check, a number not 1 to ``MAX_PACKET_STEP`` on is. It is emitted the moment its
+  26th byte arrives. Any failed check drops the lock and hunting resumes
   from the byte after the start of the last accepted packet, since a dropped byte may have made
   that packet's tail the start of the next one.
 * ``confirm=True`` (files, ``serve --confirm``): a packet is emitted only once its boundary is
   confirmed, by the next packet's marker, team and channel where they were due, or, after a lost
-  lock, by the next accepted packet starting at or after its end (one that starts inside it
-  shows it lost a byte: it is dropped). This costs one inter-packet gap of latency.
+  lock, by the next accepted packet starting at or after its end. One that starts inside it
+  shows that one of the two lost bytes: the waiting one, dropped, unless its next marker is
+  where it was due, which confirms it; then the newcomer, which borrowed its last bytes to make
+  up for its own lost ones, is dropped. This costs one inter-packet gap of latency.
 
 The mode rule. ``rc`` and ``oi`` are fixed. ``auto`` holds accepted packets until the layout is
 proven and then releases them decoded in it: RC once three packets in a row each change type,
@@ -101,11 +110,11 @@ from ifi_client.protocol.layout import (
 )
 from ifi_client.protocol.messages import Event
 from ifi_client.protocol.packet import decode_packet
-from ifi_client.protocol.stream.buffer import HEADER
+from ifi_client.protocol.stream.buffer import HEADER, NUMBERED_HEADER
 from ifi_client.protocol.stream.events import UndefinedFrameReceived
 from ifi_client.protocol.stream.locked import Locked
 from ifi_client.protocol.stream.mode import HOLD_NS
-from ifi_client.protocol.stream.phase import BACKFILL_BYTES
+from ifi_client.protocol.stream.phase import BACKFILL_BYTES, FF_CHANNEL, FF_TEAM
 
 SOURCES = tuple(m.value for m in SourceMode)
 
@@ -203,7 +212,9 @@ class StreamDecoder(Locked):
         if self._proving:
             return 1
         q = self._last_start + PACKET_SIZE  # where the next packet starts
-        end = q + (HEADER if self._pending is not None else PACKET_SIZE)
+        header = (NUMBERED_HEADER if self.team == FF_TEAM and self._channel == FF_CHANNEL
+                  else HEADER)
+        end = q + (header if self._pending is not None else PACKET_SIZE)
         return max(1, min(PACKET_SIZE, end - len(self._buf)))
 
     @property

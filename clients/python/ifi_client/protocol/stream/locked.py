@@ -18,9 +18,10 @@ from ifi_client.protocol.layout import (
     frame_type,
 )
 from ifi_client.protocol.messages import Event
-from ifi_client.protocol.stream.buffer import HEADER
+from ifi_client.protocol.stream.buffer import HEADER, NUMBERED_HEADER
 from ifi_client.protocol.stream.events import BytesDiscarded, SyncLost, UndefinedFrameReceived
 from ifi_client.protocol.stream.mode import _MASK, Mode
+from ifi_client.protocol.stream.phase import FF_CHANNEL, FF_TEAM, MAX_PACKET_STEP, counts_on
 
 
 class Locked(Mode):
@@ -50,6 +51,10 @@ class Locked(Mode):
                 or data[CTRL_A_OFFSET] & 0x0F != team >> 8
                 or data[CTRL_C_OFFSET] & 0x3F != self._channel):
             return None
+        if (team == FF_TEAM and self._channel == FF_CHANNEL
+                and not 0 < (data[PACKET_NUMBER_OFFSET] - self._last_pn) & 0xFF
+                <= MAX_PACKET_STEP):
+            return None  # the general path loses the lock: see _run_locked
         ft = data[CTRL_C_OFFSET] >> 6 & 2 | data[CTRL_A_OFFSET] >> 4 & 1
         is_oi = self.detected is SourceMode.OI
         if self.source is SourceMode.OI:
@@ -91,6 +96,7 @@ class Locked(Mode):
         team_hi = team >> 8
         team_lo = team & 0xFF
         channel = self._channel
+        ff = team == FF_TEAM and channel == FF_CHANNEL
         fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
         follow = self.source is SourceMode.AUTO
         slow = self._proving
@@ -113,6 +119,8 @@ class Locked(Mode):
                 reason = "team"
             elif buf[q + CTRL_C_OFFSET] & 0x3F != channel:
                 reason = "channel"
+            elif ff and not counts_on(buf, q):
+                reason = "packet number"  # FF bytes forge the FF phase's team, not its count
             elif fixed_oi >= 0 and (buf[q + CTRL_C_OFFSET] >> 6 & 2
                                     | buf[q + CTRL_A_OFFSET] >> 4 & 1) != fixed_oi:
                 reason = "frame type"
@@ -175,6 +183,8 @@ class Locked(Mode):
         team_hi = team >> 8
         team_lo = team & 0xFF
         channel = self._channel
+        ff = team == FF_TEAM and channel == FF_CHANNEL
+        header = NUMBERED_HEADER if ff else HEADER
         fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
         follow = self.source is SourceMode.AUTO
         counts = self.stats.packets
@@ -186,13 +196,18 @@ class Locked(Mode):
             if buf[q] != 0xFF or buf[q + 1] != 0xFF:
                 reason = "sync marker"
                 break
-            if q + HEADER > n:
+            if q + header > n:
                 break
             if (buf[q + CTRL_B_OFFSET] != team_lo or buf[q + CTRL_A_OFFSET] & 0x0F != team_hi
                     or buf[q + CTRL_C_OFFSET] & 0x3F != channel):
                 # The marker is where it was due, so the waiting packet is whole: the damage
                 # is in the next one.
                 reason = "team" if self._team_at(q) != team else "channel"
+                if self._pending is not None:
+                    self._settle(False, events)
+                break
+            if ff and not counts_on(buf, q):
+                reason = "packet number"  # FF bytes forge the FF phase's team, not its count
                 if self._pending is not None:
                     self._settle(False, events)
                 break
@@ -266,8 +281,15 @@ class Locked(Mode):
                 return
             pending = self._pending
             if pending is not None:
+                inside = offset < pending[2] + PACKET_SIZE
+                if inside and self._marker_at(pending[2] + PACKET_SIZE - self._base):
+                    # The waiting one's boundary has the marker where it was due: it is
+                    # whole, and this one borrowed its last bytes to make up for lost ones.
+                    self.stats.bytes_discarded += PACKET_SIZE
+                    events.append(BytesDiscarded(PACKET_SIZE))
+                    return
                 # A packet that starts inside the waiting one shows it lost a byte.
-                self._settle(offset < pending[2] + PACKET_SIZE, events)
+                self._settle(inside, events)
             self._pending = (raw, rx_time_ns, offset)
         else:
             self._admit(raw, rx_time_ns, offset, events)

@@ -34,7 +34,15 @@ MAX_RIVAL_PACKETS = 96  # how long equally valid phases are compared before givi
 RIVAL_WINDOW = 2 * 26  # bytes after a valid candidate searched for a better phase
 BACKFILL_BYTES = LONG_PACKETS * 26  # how far back stranded packets are looked for
 MAX_PACKET_STEP = 8  # a few whole packets may be lost on the radio link
+MAX_GAP_PACKETS = 32  # the FF phase's team: how far its numbers may move across lost sync
 FF_TEAM, FF_CHANNEL = 0xFFF, 0x3F  # what a phase made of FF bytes reads
+
+
+def counts_on(buf: bytes | bytearray, q: int) -> bool:
+    """Whether the packet at ``q`` is numbered 1 to ``MAX_PACKET_STEP`` after the one that
+    starts a packet before it."""
+    i = q + PACKET_NUMBER_OFFSET
+    return 0 < (buf[i] - buf[i - PACKET_SIZE]) & 0xFF <= MAX_PACKET_STEP
 
 
 class _NeedData:
@@ -217,6 +225,8 @@ class Phase(Buffer):
                     team, channel = t, c
                 elif t != team or c != channel:
                     ok = False
+                elif team == FF_TEAM and channel == FF_CHANNEL and not counts_on(buf, q):
+                    ok = False  # FF bytes forge this team, not numbers that count
             if ok:
                 ft = frame_type(buf, q)
                 if src is SourceMode.RC and ft == TYPE_UNDEFINED:
@@ -287,11 +297,14 @@ class Phase(Buffer):
             if count is NEED_DATA:
                 return NEED_DATA
             return LOCK_PACKETS if count == LOCK_PACKETS else 0
+        if suspect and self._carries_on(p):
+            return LOCK_PACKETS
         if suspect or (self.team is not None and team != self.team):
             count = self._valid_run(p, RESOLVE_PACKETS)
             if count is NEED_DATA:
                 return NEED_DATA
-            if count == RESOLVE_PACKETS and self._steps(p, count)[1] >= RESOLVE_PACKETS - 2:
+            if (count == RESOLVE_PACKETS and self._steps(p, count)[1] >= RESOLVE_PACKETS - 2
+                    and (not suspect or self._starts_in_step(p))):
                 return RESOLVE_PACKETS
             if suspect or count < RESOLVE_PACKETS:
                 return 0
@@ -312,16 +325,38 @@ class Phase(Buffer):
             return 0  # a phase made of data bytes inside the proven team's packets
         return LONG_PACKETS
 
+    def _carries_on(self, p: int) -> bool:
+        """Whether ``p`` re-locks on the FF phase's team already proven: ``LOCK_PACKETS``
+        whose numbers step by 1 to ``MAX_PACKET_STEP``, the first within ``MAX_GAP_PACKETS``
+        after the last accepted packet's. Noise forges the team, not numbers that carry on."""
+        if self.team != FF_TEAM or self._channel != FF_CHANNEL:
+            return False
+        count = self._valid_run(p, LOCK_PACKETS, partial=True)
+        return (count == LOCK_PACKETS and self._starts_in_step(p)
+                and 0 < (self._buf[p + PACKET_NUMBER_OFFSET] - self._last_pn) & 0xFF
+                <= MAX_GAP_PACKETS)
+
+    def _starts_in_step(self, p: int) -> bool:
+        """Whether the first step of the packet numbers from ``p`` equals the second. A burst
+        of ``FF`` bytes a packet before a chain of the FF phase's team reads as one more
+        packet of it, numbered 255: that joins a chain numbered 0 to 7 with a step the chain
+        does not take next."""
+        buf = self._buf
+        i = p + PACKET_NUMBER_OFFSET
+        first = (buf[i + PACKET_SIZE] - buf[i]) & 0xFF
+        return first == (buf[i + 2 * PACKET_SIZE] - buf[i + PACKET_SIZE]) & 0xFF
+
     def _familiar_within(self, p: int) -> bool:
         """Whether a chain of the proven team and channel starts inside the ``LONG_PACKETS``
-        that follow ``p``."""
+        that follow ``p`` (the FF phase's team's included: its runs must count, which a run
+        of ``FF`` bytes does not)."""
         buf = self._buf
         end = p + LONG_PACKETS * PACKET_SIZE
         q = buf.find(SYNC, p + 1, end)
         while 0 <= q < end:
             if q + HEADER > len(buf):
                 self._watch = min(self._watch, q + HEADER)
-            elif self._familiar(q):
+            elif self._team_at(q) == self.team and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel:
                 count = self._valid_run(q, LOCK_PACKETS, partial=True)
                 if count == LOCK_PACKETS:
                     return True
@@ -449,19 +484,22 @@ class Phase(Buffer):
         span = (buf[start + PACKET_NUMBER_OFFSET] - lo_pn) & 0xFF
         if suspect and not (self._prev_team == team and 1 < span <= 2 * MAX_PACKET_STEP):
             return
-        limit = start - PACKET_SIZE + 2
+        limit = start + 1
         q = buf.find(SYNC, max(self._last_start + 1, 0), limit)
-        while 0 <= q <= start - PACKET_SIZE:
+        while 0 <= q < start:
             ft = frame_type(buf, q)
             step = (buf[q + PACKET_NUMBER_OFFSET] - lo_pn) & 0xFF
             if (self._team_at(q) == team and buf[q + CTRL_C_OFFSET] & 0x3F == self._channel
                     and not (self.source is SourceMode.RC and ft == TYPE_UNDEFINED)
                     and not (self.source is SourceMode.OI and ft != self._oi_type)
-                    and not (suspect and not 0 < step < span)):
+                    and not (suspect and not 0 < step < span)
+                    # One that runs into the new lock's first packet is whole only if its
+                    # next marker is where it was due; then that first packet lost bytes.
+                    and (q + PACKET_SIZE <= start or self._marker_at(q + PACKET_SIZE))):
                 if suspect:
                     lo_pn = buf[q + PACKET_NUMBER_OFFSET]
                     span -= step
                 self._accept(q, events, self._time_at(q + PACKET_SIZE))
-                q = buf.find(SYNC, q + PACKET_SIZE, limit)
+                q = buf.find(SYNC, q + 1, limit)
             else:
                 q = buf.find(SYNC, q + 1, limit)

@@ -6,12 +6,15 @@
 //!
 //! Python twin: `clients/python/ifi_client/protocol/stream/buffer.py`.
 
-use crate::protocol::layout::{CTRL_C_OFFSET, PACKET_SIZE as P};
+use crate::protocol::layout::{CTRL_C_OFFSET, PACKET_NUMBER_OFFSET, PACKET_SIZE as P};
 
 use super::events::Event;
 
 /// The bytes up to CTRL_C: marker, team and channel (what confirms a boundary).
 pub(super) const HEADER: usize = CTRL_C_OFFSET + 1;
+/// The header and the packet number: what confirms a boundary for the FF phase's team, whose
+/// header a burst of `FF` bytes forges.
+pub(super) const NUMBERED_HEADER: usize = PACKET_NUMBER_OFFSET + 1;
 
 /// An accepted packet not yet emitted: (raw, rx time, stream offset).
 pub(super) type Held = (Vec<u8>, u64, u64);
@@ -118,6 +121,11 @@ impl Buffer {
         self.buf.extend_from_slice(data);
         self.stats.bytes_in += data.len() as u64;
         self.chunk_ends.push((self.end(), rx_time_ns));
+    }
+
+    /// Whether an `FF FF` marker starts at buffer index `i`.
+    pub(super) fn marker_at(&self, i: usize) -> bool {
+        i + 1 < self.buf.len() && self.buf[i] == 0xFF && self.buf[i + 1] == 0xFF
     }
 
     /// The end of the read before the last, as a buffer index (-1: one read or none).

@@ -10,11 +10,11 @@
 
 use crate::protocol::layout::{type_bits, Mode, Source, PACKET_SIZE as P};
 
-use super::buffer::{Buffer, Stats, HEADER};
+use super::buffer::{Buffer, Stats, HEADER, NUMBERED_HEADER};
 use super::events::{Event, SyncLossReason};
 use super::locked::Locked;
 use super::mode::{Detector, HOLD_NS};
-use super::phase::{Phase, BACKFILL_BYTES};
+use super::phase::{Phase, BACKFILL_BYTES, FF_CHANNEL, FF_TEAM};
 
 /// The stream decoder: bytes in any pieces in, [`Event`]s out (see the [module](super)).
 ///
@@ -215,9 +215,14 @@ impl StreamDecoder {
             return 1;
         }
         let next = b.last_start + P as i64;
+        let header = if self.phase.team == Some(FF_TEAM) && self.phase.channel == FF_CHANNEL {
+            NUMBERED_HEADER
+        } else {
+            HEADER
+        };
         let end = next
             + if self.lock.pending.is_some() {
-                HEADER
+                header
             } else {
                 P
             } as i64;

@@ -97,6 +97,9 @@ pub enum SyncLossReason {
     Channel,
     /// Fixed OI: the next packet's frame-type bits changed.
     FrameType,
+    /// Locked on the FF phase's team: the next packet's number is not 1 to 8 on (a burst of
+    /// `FF` bytes passes every other check).
+    PacketNumber,
     /// The decoder was reset (the source was reopened).
     Reset,
 }
@@ -109,6 +112,7 @@ impl SyncLossReason {
             SyncLossReason::Team => "team",
             SyncLossReason::Channel => "channel",
             SyncLossReason::FrameType => "frame type",
+            SyncLossReason::PacketNumber => "packet number",
             SyncLossReason::Reset => "reset",
         }
     }

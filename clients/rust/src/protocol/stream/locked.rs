@@ -11,10 +11,10 @@ use crate::protocol::layout::{
     team_of, type_bits, CTRL_C_OFFSET, PACKET_NUMBER_OFFSET, PACKET_SIZE as P,
 };
 
-use super::buffer::{Buffer, Held, HEADER};
+use super::buffer::{Buffer, Held, HEADER, NUMBERED_HEADER};
 use super::events::{Event, SyncLossReason};
 use super::mode::Detector;
-use super::phase::Phase;
+use super::phase::{counts_on, Phase, FF_CHANNEL, FF_TEAM};
 
 /// The locked path's state.
 #[derive(Debug, Default)]
@@ -48,8 +48,16 @@ impl Locked {
                 return;
             }
             if let Some(pending) = &self.pending {
-                let drop = offset < pending.2 + P as u64;
-                self.settle(b, det, drop, events);
+                let end = pending.2 + P as u64;
+                let inside = offset < end;
+                if inside && b.marker_at((end - b.base) as usize) {
+                    // The waiting one's next marker is where it was due: it is whole, and
+                    // this one borrowed its last bytes to make up for lost ones.
+                    b.discard_packet(events);
+                    return;
+                }
+                // A packet that starts inside the waiting one shows it lost a byte.
+                self.settle(b, det, inside, events);
             }
             self.pending = Some((raw, rx_time_ns, offset));
         } else {
@@ -86,6 +94,7 @@ impl Locked {
     ) {
         let n = b.buf.len();
         let team = phase.team.unwrap_or(0);
+        let ff = team == FF_TEAM && phase.channel == FF_CHANNEL;
         let fixed_oi = det.fixed_oi();
         let mut q = (b.last_start + P as i64) as usize;
         let earlier_end = b.earlier_end();
@@ -98,6 +107,9 @@ impl Locked {
                 reason = Some(SyncLossReason::Team);
             } else if buf[q + CTRL_C_OFFSET] & 0x3F != phase.channel {
                 reason = Some(SyncLossReason::Channel);
+            } else if ff && !counts_on(buf, q) {
+                // FF bytes forge the FF phase's team, not its count.
+                reason = Some(SyncLossReason::PacketNumber);
             } else if fixed_oi.is_some_and(|t| type_bits(buf, q) != t) {
                 reason = Some(SyncLossReason::FrameType);
             } else {
@@ -132,6 +144,8 @@ impl Locked {
     ) {
         let n = b.buf.len();
         let team = phase.team.unwrap_or(0);
+        let ff = team == FF_TEAM && phase.channel == FF_CHANNEL;
+        let header = if ff { NUMBERED_HEADER } else { HEADER };
         let fixed_oi = det.fixed_oi();
         let earlier_end = b.earlier_end();
         let mut q = (b.last_start + P as i64) as usize;
@@ -141,7 +155,7 @@ impl Locked {
                 reason = Some(SyncLossReason::SyncMarker);
                 break;
             }
-            if q + HEADER > n {
+            if q + header > n {
                 break;
             }
             let team_ok = team_of(&b.buf, q) == team;
@@ -152,6 +166,14 @@ impl Locked {
                 } else {
                     SyncLossReason::Team
                 });
+                if self.pending.is_some() {
+                    self.settle(b, det, false, events);
+                }
+                break;
+            }
+            if ff && !counts_on(&b.buf, q) {
+                // FF bytes forge the FF phase's team, not its count: the waiting one is whole.
+                reason = Some(SyncLossReason::PacketNumber);
                 if self.pending.is_some() {
                     self.settle(b, det, false, events);
                 }

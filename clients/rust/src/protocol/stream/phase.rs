@@ -31,14 +31,31 @@ const RIVAL_WINDOW: usize = 2 * P;
 /// What the buffer keeps behind a hunt, for backfill.
 pub(super) const BACKFILL_BYTES: usize = LONG_PACKETS * P;
 /// The largest packet-number step that counts as counting.
-const MAX_PACKET_STEP: u8 = 8;
+pub(super) const MAX_PACKET_STEP: u8 = 8;
+/// The FF phase's team: how far its numbers may move across lost sync.
+const MAX_GAP_PACKETS: u8 = 32;
 /// The team and channel a phase of `FF` bytes reads.
-const FF_TEAM: u16 = 0xFFF;
-const FF_CHANNEL: u8 = 0x3F;
+pub(super) const FF_TEAM: u16 = 0xFFF;
+pub(super) const FF_CHANNEL: u8 = 0x3F;
 /// No check of the hunt ran out of bytes.
 const NO_WATCH: usize = usize::MAX;
 /// Runs remembered while hunting; noise makes one per marker it holds.
 const MAX_RUNS_KNOWN: usize = 512;
+
+/// Whether the packet at `q` is numbered 1 to MAX_PACKET_STEP after the one that starts a
+/// packet before it.
+pub(super) fn counts_on(b: &[u8], q: usize) -> bool {
+    let i = q + PACKET_NUMBER_OFFSET;
+    (1..=MAX_PACKET_STEP).contains(&b[i].wrapping_sub(b[i - P]))
+}
+
+/// Whether the first step of the packet numbers from `p` equals the second. A burst of `FF`
+/// bytes a packet before a chain of the FF phase's team reads as one more packet of it,
+/// numbered 255: that joins a chain numbered 0 to 7 with a step the chain does not take next.
+fn starts_in_step(b: &[u8], p: usize) -> bool {
+    let i = p + PACKET_NUMBER_OFFSET;
+    b[i + P].wrapping_sub(b[i]) == b[i + 2 * P].wrapping_sub(b[i + P])
+}
 
 /// A run checked while hunting: packets checked, team, channel, first frame type, broken.
 pub(super) type Run = (usize, Option<u16>, u8, Option<u8>, bool);
@@ -288,6 +305,8 @@ impl Phase {
                         channel = c;
                     }
                     Some(t0) if t != t0 || c != channel => ok = false,
+                    // FF bytes forge this team, not numbers that count.
+                    Some(FF_TEAM) if channel == FF_CHANNEL && !counts_on(b, q) => ok = false,
                     _ => {}
                 }
             }
@@ -377,9 +396,15 @@ impl Phase {
                 0
             });
         }
+        if suspect && self.carries_on(b, rules, p) {
+            return Some(LOCK_PACKETS);
+        }
         if suspect || self.team.is_some_and(|t| t != team) {
             let count = self.valid_run(b, rules, p, RESOLVE_PACKETS, false)?;
-            if count == RESOLVE_PACKETS && self.steps(b, p, count).1 >= RESOLVE_PACKETS - 2 {
+            if count == RESOLVE_PACKETS
+                && self.steps(b, p, count).1 >= RESOLVE_PACKETS - 2
+                && (!suspect || starts_in_step(&b.buf, p))
+            {
                 return Some(RESOLVE_PACKETS);
             }
             if suspect || count < RESOLVE_PACKETS {
@@ -404,14 +429,29 @@ impl Phase {
         Some(LONG_PACKETS)
     }
 
-    /// Whether a chain of the proven team and channel starts inside the LONG_PACKETS after `p`.
+    /// Whether `p` re-locks on the FF phase's team already proven: LOCK_PACKETS in step
+    /// (valid_run: each numbered 1 to MAX_PACKET_STEP on), the first within MAX_GAP_PACKETS
+    /// after the last accepted packet's. Noise forges the team, not numbers that carry on.
+    fn carries_on(&self, b: &Buffer, rules: Rules, p: usize) -> bool {
+        self.team == Some(FF_TEAM)
+            && self.channel == FF_CHANNEL
+            && self.valid_run(b, rules, p, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
+            && starts_in_step(&b.buf, p)
+            && (1..=MAX_GAP_PACKETS)
+                .contains(&b.buf[p + PACKET_NUMBER_OFFSET].wrapping_sub(self.last_pn))
+    }
+
+    /// Whether a chain of the proven team and channel starts inside the LONG_PACKETS after `p`
+    /// (the FF phase's team's included: its runs must count, which a run of `FF` bytes does
+    /// not).
     fn familiar_within(&self, b: &Buffer, rules: Rules, p: usize) -> bool {
         let end = p + LONG_PACKETS * P;
         let mut q = find_sync(&b.buf, p + 1, end);
         while let Some(r) = q {
             if r + HEADER > b.buf.len() {
                 self.note_wait(r + HEADER);
-            } else if self.familiar(b, r)
+            } else if Some(team_of(&b.buf, r)) == self.team
+                && b.buf[r + CTRL_C_OFFSET] & 0x3F == self.channel
                 && self.valid_run(b, rules, r, LOCK_PACKETS, true) == Some(LOCK_PACKETS)
             {
                 return true;
@@ -577,7 +617,7 @@ impl Phase {
         team: u16,
     ) -> Vec<usize> {
         let mut found = Vec::new();
-        if self.prev_team.is_some_and(|t| t != team) || start < P {
+        if self.prev_team.is_some_and(|t| t != team) {
             return found;
         }
         let b = &buffer.buf;
@@ -588,9 +628,11 @@ impl Phase {
         if suspect && !(self.prev_team == Some(team) && (2..=2 * MAX_PACKET_STEP).contains(&span)) {
             return found;
         }
-        let limit = start - P + 2;
+        // Looked for at every byte, as hunting is: a packet that lost bytes makes a window
+        // that runs into the next, and that one must still be found.
+        let limit = start + 1;
         let mut q = find_sync(b, (buffer.last_start + 1).max(0) as usize, limit);
-        while let Some(c) = q.filter(|c| *c + P <= start) {
+        while let Some(c) = q.filter(|c| *c < start) {
             let ft = type_bits(b, c);
             let step = b[c + PACKET_NUMBER_OFFSET].wrapping_sub(lo_pn);
             if team_of(b, c) == team
@@ -598,16 +640,17 @@ impl Phase {
                 && !(rules.mode == Mode::Rc && ft == TYPE_UNDEFINED)
                 && !(rules.mode == Mode::Oi && Some(ft) != rules.oi_type)
                 && !(suspect && !(0 < step && step < span))
+                // One that runs into the new lock's first packet is whole only if its next
+                // marker is where it was due; then that first packet lost bytes.
+                && (c + P <= start || buffer.marker_at(c + P))
             {
                 if suspect {
                     lo_pn = b[c + PACKET_NUMBER_OFFSET];
                     span -= step;
                 }
                 found.push(c);
-                q = find_sync(b, c + P, limit);
-            } else {
-                q = find_sync(b, c + 1, limit);
             }
+            q = find_sync(b, c + 1, limit);
         }
         found
     }

@@ -95,3 +95,69 @@ pub(super) fn check_accounting(d: &StreamDecoder) {
         "{s:?}"
     );
 }
+
+/// A stream of `count` packets of team 4095 on channel 63 (the FF phase's own numbers), OI
+/// with ports 3 and 4 unplugged or RC's three frames in turn, numbered 0, 1, 2, ..., damaged
+/// as the Python suite's `hard_recall` damages them (`FaultInjector`'s burst, lose and marker
+/// at 3%, 2% and 1%): returns the bytes, the packets sent and those that went out intact.
+pub(super) fn hard_damaged(oi: bool, count: usize, seed: u64) -> HardDamaged {
+    use crate::protocol::layout::{
+        CHECKSUM_A_OFFSET, CHECKSUM_B_OFFSET, CTRL_A_OFFSET, CTRL_B_OFFSET, CTRL_C_OFFSET,
+        OI_PORT_OFFSETS,
+    };
+    let mut rng = Lcg(seed);
+    let mut axes = [127usize; 8];
+    let kinds = ["status", "extended", "legacy"];
+    let mut out = HardDamaged::default();
+    for i in 0..count {
+        let mut p = packet(if oi { "oi" } else { kinds[i % 3] }, i);
+        p[CTRL_A_OFFSET] = p[CTRL_A_OFFSET] & 0xF0 | 0x0F;
+        p[CTRL_B_OFFSET] = 0xFF;
+        p[CTRL_C_OFFSET] = p[CTRL_C_OFFSET] & 0xC0 | 0x3F;
+        p[CHECKSUM_A_OFFSET] = rng.below(256) as u8;
+        p[CHECKSUM_B_OFFSET] = rng.below(256) as u8;
+        if oi {
+            // Ports 1 and 2 move (0-254, as IFI's axes do); 3 and 4 read 255.
+            for (a, &off) in axes.iter_mut().zip(OI_PORT_OFFSETS[..2].iter().flatten()) {
+                *a = (*a + rng.below(9)).saturating_sub(4).min(254);
+                p[off] = *a as u8;
+            }
+        }
+        let mut sent = p.clone();
+        let mut hurt = false;
+        if rng.below(100) < 1 {
+            sent[rng.below(2)] ^= 1 << rng.below(8);
+            hurt = true;
+        }
+        if rng.below(100) < 2 {
+            let k = 1 + rng.below(3);
+            let at = 2 + rng.below(P - k - 1);
+            sent.drain(at..at + k);
+            hurt = true;
+        }
+        if rng.below(100) < 3 {
+            for _ in 0..3 + rng.below(58) {
+                let noise = if rng.below(10) < 8 {
+                    0xFF
+                } else {
+                    rng.below(256)
+                };
+                out.bytes.push(noise as u8);
+            }
+        }
+        out.bytes.extend_from_slice(&sent);
+        if !hurt {
+            out.intact.push(p.clone());
+        }
+        out.sent.push(p);
+    }
+    out
+}
+
+/// What `hard_damaged` makes.
+#[derive(Default)]
+pub(super) struct HardDamaged {
+    pub(super) bytes: Vec<u8>,
+    pub(super) sent: Vec<Vec<u8>>,
+    pub(super) intact: Vec<Vec<u8>>,
+}

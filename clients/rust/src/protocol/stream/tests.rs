@@ -322,3 +322,32 @@ fn a_hint_of_another_team_or_channel_decides_nothing_wrongly() {
 fn a_team_hint_above_4095_is_refused() {
     let _ = StreamDecoder::new(Mode::Auto).with_team(4096);
 }
+
+/// Python's `test_hard_damage_on_team_4095_channel_63_meets_the_targets` on a stream made
+/// here: `decode`'s path (boundaries confirmed) recovers at least 99.9% of the intact packets
+/// and publishes at most 0.1% matching nothing sent, OI and RC alike.
+#[test]
+fn hard_damage_on_team_4095_channel_63_meets_the_targets() {
+    use std::collections::HashSet;
+    for oi in [true, false] {
+        let s = super::testing::hard_damaged(oi, 12_000, 11);
+        let mut d = StreamDecoder::new(Mode::Auto).with_confirm(true);
+        let mut events = Vec::new();
+        for chunk in s.bytes.chunks(4096) {
+            events.extend(d.receive_data(chunk, 0));
+        }
+        events.extend(d.end_of_stream());
+        check_accounting(&d);
+        let got: Vec<&[u8]> = frames(&events).iter().map(|f| f.raw()).collect();
+        let got_set: HashSet<&[u8]> = got.iter().copied().collect();
+        let sent: HashSet<&[u8]> = s.sent.iter().map(|p| &p[..]).collect();
+        let found = s.intact.iter().filter(|p| got_set.contains(&p[..])).count();
+        let recall = found as f64 / s.intact.len() as f64;
+        let false_share =
+            got.iter().filter(|g| !sent.contains(*g)).count() as f64 / got.len() as f64;
+        assert!(
+            recall >= 0.999 && false_share <= 0.001,
+            "oi={oi}: recall {recall:.4}, matching nothing sent {false_share:.4}"
+        );
+    }
+}

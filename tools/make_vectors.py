@@ -315,6 +315,37 @@ def streams() -> None:
                                packet_numbers="constant").packet(0) * 40], team=1234,
                     note="every packet the same: the team hint settles the phases at once"),
     ]
+    # The FF phase's own team (issue 20): FF bytes forge its header, not its packet numbers.
+    f_oi = [Simulator(source="oi", team=4095, channel=63).packet(i) for i in range(40)]
+    f_rc = [Simulator(team=4095, channel=63).packet(i) for i in range(24)]
+    burst = b"\xff" * 17 + b"\x3a" + b"\xff" * 22
+
+    def marker_damaged(p: bytes) -> bytes:
+        return b"\xff\xfe" + p[2:]
+
+    cases += [
+        stream_case("ff-team-burst-where-due",
+                    [b"".join(f_oi[:12]) + burst + b"".join(f_oi[12:24])],
+                    note="team 4095: a burst of FF bytes where packet 12 was due reads as one; "
+                         "its number does not count, so it is not a packet"),
+        stream_case("ff-team-burst-where-due-rc-confirm",
+                    [b"".join(f_rc[:12]) + burst + b"".join(f_rc[12:])], confirm=True,
+                    note="the same in RC, boundaries confirmed: the packet before it is whole"),
+        stream_case("ff-team-relock-between-bursts",
+                    [b"".join(f_oi[:10]) + burst + b"".join(f_oi[10:14]) + burst
+                     + b"".join(f_oi[14:24])], confirm=True,
+                    note="4 packets between two bursts: re-locked on 3 that carry on the count"),
+        stream_case("ff-team-two-damaged-markers",
+                    [b"".join(f_oi[:10]) + marker_damaged(f_oi[10]) + b"".join(f_oi[11:15])
+                     + marker_damaged(f_oi[15]) + b"".join(f_oi[16:])],
+                    note="the unplugged ports' FF FF two bytes early is no phase: the proven "
+                         "team's packets run inside it"),
+        stream_case("ff-team-confirm-borrowed-byte",
+                    [b"".join(f_oi[:8]) + marker_damaged(f_oi[8]) + f_oi[9] + f_oi[10][:5]
+                     + f_oi[10][6:] + b"".join(f_oi[11:24])], confirm=True,
+                    note="packet 10 lost byte 5; the window a byte early, made whole with "
+                         "packet 9's last FF, is dropped: 9's next marker is where it was due"),
+    ]
     write("stream", "chunked byte streams -> the frames (seq, kind, raw) a decoder must emit, "
           "the events (BytesDiscarded omitted) and final counters, after end_of_stream()", cases)
 

@@ -453,6 +453,42 @@ async fn a_forged_map_is_refused_pinned_and_unpinned_and_the_gateways_is_taken()
     assert_eq!(pinned.map(TEAM).await.expect("a query"), None);
 }
 
+/// Another session fills the map keys of 200 other teams from caches (the attack that fills
+/// a client's table of teams' maps): `map(TEAM)` still takes the gateway's, pinned and
+/// unpinned, since each call asks for one team and keeps no table another team can fill.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn caches_of_other_teams_maps_do_not_crowd_out_the_gateways() {
+    need!("schemas/vectors");
+    let mut net = net().await;
+    let (name, health) = health();
+    net.publish(format!("ifi/gateway/{name}/health"), health)
+        .await;
+    let genuine = TeamMap::from_msgpack(&team_map()).expect("a map");
+    let filler = session("client", net.port, true).await;
+    let mut caches = Vec::new();
+    for team in (0..4096u16).filter(|t| *t != TEAM).take(200) {
+        let cache = publisher(&filler, format!("ifi/{team}/map")).await;
+        cache.put(valid_map(2)).await.expect("a put");
+        caches.push(cache);
+    }
+    let unpinned = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+    let opts = ClientOptions::client(&endpoint(net.port)).gateway(&name);
+    let pinned = Client::open(opts).await.expect("a client");
+    for _ in 0..3 {
+        assert_eq!(
+            unpinned.map(TEAM).await.expect("a query").as_ref(),
+            Some(&genuine)
+        );
+        assert_eq!(
+            pinned.map(TEAM).await.expect("a query").as_ref(),
+            Some(&genuine)
+        );
+    }
+    drop(caches);
+}
+
 /// A stand-in for the gateway's history: a queryable that answers a query with a `_time`
 /// range with every frame it keeps (out of order, with another team's frame and a payload
 /// that is no frame among them), and one without with the latest only.

@@ -173,12 +173,13 @@ class Controller:
         self.accepted = 0
         self.refused = 0
         self._queryable: Any = None
+        self._closed = False
         self._refusals = Throttle(LOG_EVERY_S)
         self._taken = Throttle(LOG_EVERY_S)
 
     def declare(self, session: Any) -> None:
         """Declare the queryable on ``session`` (once; a failure is logged and retried)."""
-        if self._queryable is not None or session is None:
+        if self._queryable is not None or session is None or self._closed:
             return
         try:
             self._queryable = session.declare_queryable(self.key, self.on_query)
@@ -187,6 +188,7 @@ class Controller:
                                self.key)
 
     def close(self) -> None:
+        self._closed = True  # the health thread must not declare it again on the way out
         q, self._queryable = self._queryable, None
         if q is not None:
             try:

@@ -602,6 +602,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     gw.team_map = team_map
     controller = Controller(source, keys.control_key(args.prefix, name), args.control)
     gw.controller = controller
+    controller.declare(publisher.session)  # now if open; else the health thread, once it is
 
     _stop_on_signals(stop)
     log.info("gateway %s: %s -> %s/<team>/{oi,legacy,extended,status,raw} (%s mode)", name,
@@ -621,13 +622,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     _until_stopped(stop)
     source.wake()  # a serial read may be blocked with no timeout
     reader.join(timeout=1.0)
-    health.join(timeout=0.5)
+    health.join(timeout=2.0)  # it wakes on stop; a put under way finishes in milliseconds
     gw.close_recording()
     source.close()
     controller.close()
     publisher.close()
     log.info("stopped")
-    if reader.is_alive():  # a read stuck in a driver must not keep the process alive
+    # A read stuck in a driver must not keep the process alive, and a thread still inside a
+    # Zenoh call when the interpreter finalizes aborts the process: leave without finalizing.
+    if reader.is_alive() or health.is_alive():
         logging.shutdown()
         os._exit(gw.exit_code)
     return gw.exit_code

@@ -246,28 +246,28 @@ class Publisher:
         """A packet's frame and raw message, back to back: ``put`` of each on
         ``<prefix>/<team>/<kind>`` and ``<prefix>/<team>/raw``, the live path's one call a
         packet. After a team and kind's first packet, both puts go straight to their
-        publishers: on a line where every packet meets cold caches, each line of Python a
-        packet runs is time."""
-        if self.history is not None:
-            self.history.add(time.time_ns(), team, kind, frame, raw)
+        publishers, and the bookkeeping (latest values, history) follows them: on a line
+        where every packet meets cold caches, each line of Python a packet runs is time."""
         pair = self._pairs.get((team, kind))
         if pair is None:
             self._first_packet(team, kind, frame, raw)
-            return
-        if team != self._last_team:
-            self._touch(team)
-        frame_key, raw_key, put_frame, put_raw = pair
-        latest = self._latest
-        latest[frame_key] = frame
-        latest[raw_key] = raw
-        try:
-            put_frame(frame)
-            put_raw(raw)
-            self.published += 2
-        except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
-            if self.error != _one_line(e):
-                self.error = _one_line(e)
-                log.warning("zenoh: put %s: %s", frame_key, self.error)
+        else:
+            if team != self._last_team:
+                self._touch(team)
+            frame_key, raw_key, put_frame, put_raw = pair
+            try:
+                put_frame(frame)
+                put_raw(raw)
+                self.published += 2
+            except zenoh.ZError as e:  # e.g. the session closing under us at shutdown
+                if self.error != _one_line(e):
+                    self.error = _one_line(e)
+                    log.warning("zenoh: put %s: %s", frame_key, self.error)
+            latest = self._latest
+            latest[frame_key] = frame
+            latest[raw_key] = raw
+        if self.history is not None:
+            self.history.add(time.time_ns(), team, kind, frame, raw)
 
     def _first_packet(self, team: int, kind: str, frame: bytes, raw: bytes) -> None:
         base = f"{self.prefix}/{team}/"  # keys.frame_key's form

@@ -178,14 +178,13 @@ class Encoded(NamedTuple):
 
 
 def encoded_builder(battery_scale: float) -> Any:
-    """The decoder's ``build`` for the live path: each packet as an ``Encoded``."""
-    frames = {k: wire.msgpack_encoder(k, battery_scale) for k in wire.KINDS}
-    raws = {k: wire.raw_encoder(k) for k in wire.KINDS}
+    """The decoder's ``build`` for the live path: each packet as an ``Encoded``, both its
+    messages made by one call (``wire.packet_encoder``)."""
+    encoders = {k: wire.packet_encoder(k, battery_scale) for k in wire.KINDS}
     new = tuple.__new__
 
     def build(kind: str, raw: bytes, seq: int, rx_time_ns: int) -> Encoded:
-        return new(Encoded, ((raw[7] & 0x0F) << 8 | raw[9], kind,
-                             frames[kind](raw, seq, rx_time_ns), raws[kind](raw, seq, rx_time_ns)))
+        return new(Encoded, encoders[kind](raw, seq, rx_time_ns))
 
     return build
 
@@ -241,7 +240,24 @@ class Gateway:
 
     def _step(self) -> None:
         t, data = self.source.read()
-        if self.source.state is SourceState.FINISHED and not self._ended:
+        if data.__class__ is bytes and data:
+            self.bytes_read += len(data)
+            if self.recorder is not None:
+                self._record(t, data)
+            # The live path: a read that is the next packet, in step, is its one item, and
+            # the decoder is as steady as before (nothing held, a whole packet wanted), so
+            # the source's timeout and read size stand as the last step set them.
+            packet = self.decoder.next_packet(data, t)
+            if packet is not None:
+                if packet.__class__ is Encoded:
+                    self.publisher.put_packet(*packet)
+                    if self._maps_due:
+                        self.republish_maps()
+                else:
+                    self._handle([packet])
+                return
+            items = self.decoder.receive_data(data, t)
+        elif self.source.state is SourceState.FINISHED and not self._ended:
             # A replay ended: nothing more will complete what the decoder holds back.
             self._ended = True
             self._handle(self.decoder.end_of_stream())
@@ -254,7 +270,7 @@ class Gateway:
                 self.exit_code = 1
                 self.stop.set()
             return
-        if isinstance(data, Jumped):
+        elif isinstance(data, Jumped):
             # A seek: every read is one whole packet, so no bytes straddle the jump; what the
             # decoder holds is decided now, and a lock is kept (the next packet out is the
             # one sought, at once), while a hunt's partial chain is dropped with a reset.
@@ -268,7 +284,7 @@ class Gateway:
             if self.recorder is not None:
                 self._record(t, data)
             items = self.decoder.reset()
-        elif data:
+        elif data:  # a read that is not bytes (a bytearray)
             self.bytes_read += len(data)
             if self.recorder is not None:
                 self._record(t, data)

@@ -22,6 +22,7 @@ Each returns ``encode(raw, seq, rx_time_ns) -> bytes`` for one kind and one batt
 
 from __future__ import annotations
 
+import re
 from binascii import hexlify
 from collections.abc import Callable
 from functools import lru_cache
@@ -30,7 +31,14 @@ from typing import Any, NamedTuple
 import msgpack
 
 from ifi_client.errors import ArgumentError
-from ifi_client.protocol.layout import FIELD_ENV, FRAME_FIELDS, LIST, Field, team_of
+from ifi_client.protocol.layout import (
+    FIELD_ENV,
+    FRAME_FIELDS,
+    LIST,
+    PACKET_SIZE,
+    Field,
+    team_of,
+)
 from ifi_client.protocol.messages import json_dumps
 
 Encoder = Callable[[bytes, int, int], bytes]
@@ -237,11 +245,9 @@ def _filler(env: dict[str, Any], name: str, look: _Look) -> Callable[[int], None
     return fill
 
 
-def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Encoder:
-    """``lazy``: tables start empty and fill as values turn up, for a caller whose start-up
-    counts (a short file's decode spent more on filling every table ahead than on its
-    packets); a value's first packet raises KeyError on a plain dict, then fills."""
-    # Fold every constant into the lookup or dynamic piece that follows it.
+def _parts(pieces: list[Any], suffix: bytes = b"") -> list[Any]:
+    """Every constant folded into the lookup or dynamic piece that follows it, and adjacent
+    lookups by the same expression made one table."""
     parts: list[Any] = []
     pending = b""
     for p in pieces:
@@ -258,7 +264,6 @@ def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Enco
     pending += suffix
     if pending:
         parts.append(pending)
-    # Adjacent lookups by the same expression become one table.
     merged: list[Any] = []
     for p in parts:
         last = merged[-1] if merged else None
@@ -267,27 +272,52 @@ def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Enco
                                lambda i, a=last.value, b=p.value: a(i) + b(i))
         else:
             merged.append(p)
+    return merged
+
+
+def _env() -> dict[str, Any]:
     # One packer for every integer: packb would build a Packer per call.
-    env: dict[str, Any] = {"P": msgpack.Packer().pack, "H": hexlify}
+    return {"P": msgpack.Packer().pack, "H": hexlify}
+
+
+def _items(parts: list[Any], env: dict[str, Any], tag: str = "", lazy: bool = False,
+           fill: list[str] | None = None, names: dict[str, str] | None = None) -> list[str]:
+    """The join's items as code, their constants and tables put in ``env`` (named after
+    ``tag``); ``names``: expressions a local already holds."""
+    names = names or {}
     items = []
-    fill = ["def fill(r):\n"]
-    for n, p in enumerate(merged):
+    for n, p in enumerate(parts):
         if isinstance(p, bytes):
-            env[f"C{n}"] = p
-            items.append(f"C{n}")
+            env[f"C{tag}{n}"] = p
+            items.append(f"C{tag}{n}")
         elif isinstance(p, _Look):
+            table = f"T{tag}{n}"
             if p.size > TABLE_MAX:
-                env[f"T{n}"] = _Tables(p.value)
+                env[table] = _Tables(p.value)
             elif lazy:
-                env[f"T{n}"], env[f"F{n}"] = {}, _filler(env, f"T{n}", p)
-                fill.append(f"    if type(T{n}) is dict:\n        i = {p.expr}\n"
-                            f"        if i not in T{n}:\n            F{n}(i)\n")
+                assert fill is not None
+                env[table], env[f"F{tag}{n}"] = {}, _filler(env, table, p)
+                fill.append(f"    if type({table}) is dict:\n        i = {p.expr}\n"
+                            f"        if i not in {table}:\n            F{tag}{n}(i)\n")
             else:
-                env[f"T{n}"] = tuple(p.value(i) for i in range(p.size))
-            items.append(f"T{n}[{p.expr}]")
+                env[table] = tuple(p.value(i) for i in range(p.size))
+            items.append(f"{table}[{names.get(p.expr, p.expr)}]")
         else:
-            items.append(p.name)
-    join = f"b''.join(({', '.join(items)},))"
+            items.append(names.get(p.name, p.name))
+    return items
+
+
+def _join(items: list[str]) -> str:
+    return f"b''.join(({', '.join(items)},))"
+
+
+def _compile(pieces: list[Any], suffix: bytes = b"", lazy: bool = False) -> Encoder:
+    """``lazy``: tables start empty and fill as values turn up, for a caller whose start-up
+    counts (a short file's decode spent more on filling every table ahead than on its
+    packets); a value's first packet raises KeyError on a plain dict, then fills."""
+    env = _env()
+    fill = ["def fill(r):\n"]
+    join = _join(_items(_parts(pieces, suffix), env, lazy=lazy, fill=fill))
     if len(fill) > 1:
         src = (f"def encode(r, seq, t):\n    try:\n        return {join}\n"
                f"    except KeyError:\n        fill(r)\n        return {join}\n"
@@ -343,16 +373,50 @@ def csv_encoder(kind: str, battery_scale: float, table: bool = False,
     return _compile(pieces, end, lazy=True)
 
 
+_TEAM = next(f for f in FRAME_FIELDS["legacy"] if f.name == "team")
+
+
+def _raw_pieces(kind: str) -> list[Any]:
+    template = {"seq": _Dyn("seq"), "rx_time_ns": _Dyn("t"), "frame": kind,
+                "team": _node(_TEAM, kind, 1.0), "raw": _Dyn("r")}
+    pieces: list[Any] = []
+    _Msgpack().walk(template, pieces)
+    return pieces
+
+
 @lru_cache(maxsize=8)
 def raw_encoder(kind: str) -> Encoder:
     """``RawPacket(seq, rx_time_ns, kind, team, raw).to_msgpack()`` (``kind`` may be
     ``undefined``), the team read from the packet."""
-    team = next(f for f in FRAME_FIELDS["legacy"] if f.name == "team")
-    template = {"seq": _Dyn("seq"), "rx_time_ns": _Dyn("t"), "frame": kind,
-                "team": _node(team, kind, 1.0), "raw": _Dyn("r")}
-    pieces: list[Any] = []
-    _Msgpack().walk(template, pieces)
-    return _compile(pieces)
+    return _compile(_raw_pieces(kind))
+
+
+PacketEncoder = Callable[[bytes, int, int], tuple[int, str, bytes, bytes]]
+
+
+@lru_cache(maxsize=64)
+def packet_encoder(kind: str, battery_scale: float) -> PacketEncoder:
+    """``encode(raw, seq, rx_time_ns) -> (team, kind, frame, raw message)``: the team, and
+    what ``msgpack_encoder`` and ``raw_encoder`` make, in one call that packs ``seq``, the
+    time and the team's index once for both messages (the gateway's live path, where every
+    line a packet runs after a wake-up is time)."""
+    frame: list[Any] = []
+    _Msgpack().walk(_template(kind, battery_scale), frame)
+    frame_parts, raw_parts = _parts(frame), _parts(_raw_pieces(kind))
+    # What both messages read goes to a local, computed once.
+    names = {"P(seq)": "s", "P(t)": "u", _TEAM.index: "m"}
+    env = _env()
+    body = (f"    s = P(seq)\n    u = P(t)\n    m = {_TEAM.index}\n"
+            f"    return (m, K, {_join(_items(frame_parts, env, 'a', names=names))}, "
+            f"{_join(_items(raw_parts, env, 'b', names=names))})\n")
+    # The packet's bytes unpacked into locals once: cheaper, after a wake-up, than indexing
+    # the packet for every field.
+    body = re.sub(r"\br\[(\d+)\]", r"b\1", body)
+    unpack = ", ".join(f"b{i}" for i in range(PACKET_SIZE))
+    src = f"def encode(r, seq, t):\n    {unpack} = r\n{body}"
+    env["K"] = kind
+    exec(src, env)
+    return env["encode"]  # type: ignore[no-any-return]
 
 
 KINDS = ("oi", "legacy", "extended", "status")

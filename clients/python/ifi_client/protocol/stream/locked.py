@@ -6,6 +6,8 @@ runs, so its loops keep what they read in locals; the rest goes through ``_accep
 
 from __future__ import annotations
 
+from typing import Any
+
 from ifi_client.protocol.layout import (
     CTRL_A_OFFSET,
     CTRL_B_OFFSET,
@@ -22,6 +24,9 @@ from ifi_client.protocol.stream.buffer import HEADER
 from ifi_client.protocol.stream.events import BytesDiscarded, SyncLost, UndefinedFrameReceived
 from ifi_client.protocol.stream.mode import _MASK, Mode
 
+_OI = SourceMode.OI
+_AUTO = SourceMode.AUTO
+
 
 class Locked(Mode):
     """The locked part of ``StreamDecoder``: the per-packet checks, and the packet waiting for
@@ -31,31 +36,39 @@ class Locked(Mode):
     next_seq: int
     _pending: tuple[bytes, int, int] | None  # confirm: (raw, time, stream offset)
     _confirmed_end: int  # confirm: stream offset of the end of the last emitted packet
-    _steady: bool  # locked with nothing left over: see _next_in_step
+    _steady: bool  # locked with nothing left over: see next_packet
 
     def _init_locked(self) -> None:
         self._pending = None
         self._confirmed_end = 0
         self._steady = False
 
-    def _next_in_step(self, data: bytes | bytearray | memoryview,
-                      rx_time_ns: int) -> list[Event] | None:
-        """The live path's common case, short: locked, nothing left over, and the read is
-        exactly the next packet, in place and in rotation. The state it leaves is the one
-        ``_run_locked`` and ``_trim`` would (tests/test_decoder.py compares both on damaged
-        streams); anything else returns None and takes the general path."""
+    def next_packet(self, data: bytes | bytearray | memoryview, rx_time_ns: int) -> Any:
+        """The live path's one call a read (``serve``'s reader): when the decoder is steady
+        (locked with nothing left over or held, not confirming) and ``data`` is exactly the
+        next packet, in place and in rotation, the one item ``receive_data`` would return for
+        it (what ``build`` made of it, or ``UndefinedFrameReceived``), and the decoder is still
+        steady: ``timer()`` is None and ``bytes_wanted`` a whole packet, as before. Anything
+        else is None with nothing changed, and ``receive_data`` takes the same read.
+
+        The state it leaves is the one ``_run_locked`` and ``_trim`` would (tests/
+        test_decoder.py compares both on damaged streams). It is the code every packet of a
+        healthy link runs after a wake-up, where each line costs, so it reads each attribute
+        once."""
+        if not self._steady or len(data) != PACKET_SIZE or self.confirm:
+            return None
         team = self.team
-        assert team is not None
-        if (data[0] != 0xFF or data[1] != 0xFF or data[CTRL_B_OFFSET] != team & 0xFF
-                or data[CTRL_A_OFFSET] & 0x0F != team >> 8
+        if (data[0] != 0xFF or data[1] != 0xFF
+                or (data[CTRL_A_OFFSET] & 0x0F) << 8 | data[CTRL_B_OFFSET] != team
                 or data[CTRL_C_OFFSET] & 0x3F != self._channel):
             return None
         ft = data[CTRL_C_OFFSET] >> 6 & 2 | data[CTRL_A_OFFSET] >> 4 & 1
-        is_oi = self.detected is SourceMode.OI
-        if self.source is SourceMode.OI:
+        is_oi = self.detected is _OI
+        source = self.source
+        if source is _OI:
             if ft != self._oi_type:
                 return None
-        elif self.source is SourceMode.AUTO:
+        elif source is _AUTO:
             if is_oi:
                 if ft != self._oi_type:
                     return None
@@ -68,19 +81,27 @@ class Locked(Mode):
                 self._run_start = n
                 self._prev_ft = ft
         raw = bytes(data)
-        buf = self._buf
-        buf[:] = raw[1:]  # _trim keeps the packet's tail for the next marker check
-        self._base += PACKET_SIZE
-        self._chunk_ends[0] = (self._base + PACKET_SIZE - 1, rx_time_ns)
+        self._buf[:] = raw[1:]  # _trim keeps the packet's tail for the next marker check
+        base = self._base + PACKET_SIZE
+        self._base = base
+        self._chunk_ends[0] = (base + PACKET_SIZE - 1, rx_time_ns)
         self._last_pn = raw[PACKET_NUMBER_OFFSET]
-        self.stats.bytes_in += PACKET_SIZE
+        stats = self.stats
+        stats.bytes_in += PACKET_SIZE
+        kind = "oi" if is_oi else RC_KINDS[ft]
+        stats.packets[kind] += 1
         seq = self.next_seq
         self.next_seq = seq + 1
-        kind = "oi" if is_oi else RC_KINDS[ft]
-        self.stats.packets[kind] += 1
         if kind == "undefined":
-            return [UndefinedFrameReceived(seq, team, raw, rx_time_ns)]
-        return [self.build(kind, raw, seq, rx_time_ns)]
+            return UndefinedFrameReceived(seq, team, raw, rx_time_ns)
+        return self.build(kind, raw, seq, rx_time_ns)
+
+    def _next_in_step(self, data: bytes | bytearray | memoryview,
+                      rx_time_ns: int) -> list[Event] | None:
+        """``receive_data``'s short path: ``next_packet``'s item as a list, or None for the
+        general path."""
+        item = self.next_packet(data, rx_time_ns)
+        return None if item is None else [item]
 
     def _run_locked(self, events: list, rx_time_ns: int) -> None:
         """The live path: check and decode each packet as its 26th byte arrives."""

@@ -63,16 +63,18 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
                 confirm: bool = True,
                 damage: list[Damage] | None = None,
                 build: Builder | None = None, progress: bool = False,
-                team: int | None = None, channel: int | None = None) -> StreamDecoder:
+                team: int | None = None, channel: int | None = None,
+                per_read: bool = False) -> StreamDecoder:
     """Decode every chunk of a capture, recording or folder, calling ``on_frame`` for each
     frame in stream order; returns the decoder for its counters. A reset record restarts the
     decoder's sync, as it did live. Nothing waits on a file, so by default each packet's
     boundary is confirmed before it is emitted (``confirm``): a packet that lost a byte is
     dropped, not written with shifted fields. Damaged records are skipped and listed in
     ``damage``. With ``build``, ``on_frame`` gets what it makes of each packet instead of a
-    frame. With ``progress``, a long decode shows a bar (``progress_bar``). ``team`` (and
-    ``channel``): the team to expect, which settles phases that fit equally (an OI at rest).
-    Raises CaptureError for a file that cannot be read."""
+    frame. With ``per_read``, ``on_frame`` gets a list of them for each chunk read instead
+    (perhaps empty). With ``progress``, a long decode shows a bar (``progress_bar``).
+    ``team`` (and ``channel``): the team to expect, which settles phases that fit equally
+    (an OI at rest). Raises CaptureError for a file that cannot be read."""
     decoder = StreamDecoder(source=source, battery_scale=battery_scale, confirm=confirm,
                             build=build, team=team, channel=channel)
     bar = progress_bar(path, progress)
@@ -88,16 +90,23 @@ def decode_file(path: str, on_frame: Callable[[Frame], object],
                     if pending >= PROGRESS_EVERY:
                         bar.update(pending)
                         pending = 0
-            for item in items:
-                if isinstance(item, Frame) or not isinstance(item, Event):  # a packet, built
-                    on_frame(item)
-        for item in decoder.end_of_stream():
-            if isinstance(item, Frame) or not isinstance(item, Event):
-                on_frame(item)
+            _deliver(items, on_frame, per_read)
+        _deliver(decoder.end_of_stream(), on_frame, per_read)
     finally:
         if bar is not None:
             bar.close()
     return decoder
+
+
+def _deliver(items: list[Any], on_frame: Callable[[Any], object], per_read: bool) -> None:
+    """The packets among ``items`` (frames, or what a ``build`` made), not the events."""
+    packets = [x for x in items
+               if x.__class__ is bytes or isinstance(x, Frame) or not isinstance(x, Event)]
+    if per_read:
+        on_frame(packets)
+    else:
+        for packet in packets:
+            on_frame(packet)
 
 
 def undecided_words(rivals: int) -> str:
@@ -223,17 +232,23 @@ def write_jsonl(path: str, output: str | None, source: SourceMode | str,
     """Decode ``path`` to JSON lines in ``output`` (stdout when None; a file only once
     whole)."""
     build = wire.json_lines(battery_scale)
+
+    def writer(out: BinaryIO) -> Callable[[list[bytes]], object]:
+        write, join = out.write, b"".join
+        return lambda lines: write(join(lines))  # one write a read, not one a line
+
     try:
         if output is None:
             try:
-                return decode_file(path, sys.stdout.buffer.write, source, battery_scale,
+                return decode_file(path, writer(sys.stdout.buffer), source, battery_scale,
                                    confirm, damage, build=build, progress=progress,
-                                   team=team, channel=channel)
+                                   team=team, channel=channel, per_read=True)
             finally:
                 sys.stdout.buffer.flush()
         with whole_or_absent(output, prog) as out:
-            return decode_file(path, out.write, source, battery_scale, confirm, damage,
-                               build=build, progress=progress, team=team, channel=channel)
+            return decode_file(path, writer(out), source, battery_scale, confirm, damage,
+                               build=build, progress=progress, team=team, channel=channel,
+                               per_read=True)
     except CaptureError as e:
         raise UsageError(str(e)) from None
     except BrokenPipeError:

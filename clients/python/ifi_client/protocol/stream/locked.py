@@ -16,7 +16,6 @@ from ifi_client.protocol.layout import (
     PACKET_SIZE,
     RC_KINDS,
     SourceMode,
-    frame_kind,
     frame_type,
 )
 from ifi_client.protocol.messages import Event
@@ -199,6 +198,7 @@ class Locked(Mode):
         fixed_oi = self._oi_type if self.source is SourceMode.OI else -1
         follow = self.source is SourceMode.AUTO
         counts = self.stats.packets
+        build = self.build
         ends = self._chunk_ends
         earlier_end = ends[-2][0] - self._base if len(ends) > 1 else -1
         q = self._last_start + PACKET_SIZE
@@ -220,26 +220,26 @@ class Locked(Mode):
             pending = self._pending
             if pending is not None:  # its boundary is where it was due
                 raw, t, offset = pending
+                ft = raw[CTRL_C_OFFSET] >> 6 & 2 | raw[CTRL_A_OFFSET] >> 4 & 1
+                is_oi = self.detected is _OI
                 fast = not follow
                 if follow and not self._proving:
-                    ft = raw[CTRL_C_OFFSET] >> 6 & 2 | raw[CTRL_A_OFFSET] >> 4 & 1
-                    if self.detected is SourceMode.OI:
+                    if is_oi:
                         fast = ft == self._oi_type
-                    else:
-                        fast = ft != self._prev_ft and self._alt_parity < 0
-                        if fast:
-                            self._record(ft)
+                    elif ft != self._prev_ft and self._alt_parity < 0:
+                        fast = True
+                        self._record(ft)
                 if fast:
                     self._pending = None
                     self._confirmed_end = offset + PACKET_SIZE
                     seq = self.next_seq
                     self.next_seq = seq + 1
-                    kind = frame_kind(raw, self.detected is SourceMode.OI)
+                    kind = "oi" if is_oi else RC_KINDS[ft]
                     counts[kind] += 1
                     if kind == "undefined":
                         events.append(UndefinedFrameReceived(seq, team, raw, t))
                     else:
-                        events.append(self.build(kind, raw, seq, t))
+                        events.append(build(kind, raw, seq, t))
                 else:
                     self._settle(False, events)
             if q + PACKET_SIZE > n:

@@ -274,8 +274,10 @@ def role_pub_bare(tty_path: str, port: int, count: int, decoding: bool = False) 
                 break
             if not data:
                 break
-            if decoder is not None:
-                for item in decoder.receive_data(data, time.time_ns()):
+            if decoder is not None:  # as serve's reader: the short path, else the general
+                t = time.time_ns()
+                one = decoder.next_packet(data, t)
+                for item in [one] if one is not None else decoder.receive_data(data, t):
                     if type(item) is Encoded:
                         pubs[item.kind].put(item.frame)
                         raw_pub.put(item.raw)

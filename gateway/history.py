@@ -112,6 +112,9 @@ class Entry(NamedTuple):
     raw: bytes
 
 
+_new = tuple.__new__
+
+
 class History:
     """The packets published in the last ``seconds``, at most ``seconds * MAX_RATE``."""
 
@@ -127,7 +130,7 @@ class History:
     def add(self, t_ns: int, team: int, kind: str, frame: bytes, raw: bytes) -> None:
         """One packet, on the live path: one append, and what aged out dropped."""
         entries = self._entries
-        entries.append(Entry(t_ns, team, kind, frame, raw))
+        entries.append(_new(Entry, (t_ns, team, kind, frame, raw)))  # no __new__ call
         oldest = t_ns - self._window_ns
         while entries[0].t_ns < oldest:
             entries.popleft()

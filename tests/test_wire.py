@@ -133,3 +133,16 @@ def test_every_frame_starts_with_its_prefix(kind: str) -> None:
     payload = wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(raw, 300, 2**40)
     prefix = wire.msgpack_prefix(kind)
     assert payload.startswith(prefix) and payload[len(prefix):].startswith(b"\xcd\x01\x2c")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_packet_encoder_makes_the_team_and_both_messages(kind: str) -> None:
+    rng = random.Random(f"packet-{kind}")
+    encode = wire.packet_encoder(kind, DEFAULT_BATTERY_SCALE)
+    for _ in range(300):
+        raw = random_packet(rng, kind)
+        seq, t = rng.choice(NUMBERS), rng.choice(NUMBERS)
+        assert encode(raw, seq, t) == (
+            (raw[7] & 15) << 8 | raw[9], kind,
+            wire.msgpack_encoder(kind, DEFAULT_BATTERY_SCALE)(raw, seq, t),
+            wire.raw_encoder(kind)(raw, seq, t))

@@ -80,7 +80,7 @@ def show(what: str, ops: collections.Counter, calls: collections.Counter, n: int
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=30, help="packets counted (after 100)")
-    args = ap.parse_args()
+    args, _ = ap.parse_known_args()  # scripts/dev bench passes every bench the same options
     stop = threading.Event()
     options = SessionOptions(mode="peer", listen=["tcp/127.0.0.1:0"], multicast=False,
                              timestamping=True)

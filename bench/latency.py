@@ -28,7 +28,9 @@ legacy, status; the same with one frame in ten out of pattern; legacy, legacy, e
 status), in ``auto`` and with ``--source rc``, packets written to a pty at 40 Hz and an
 independent subscriber on ``ifi/**`` stamping each raw message: median and p99 one-way
 latency, the ratio of the median to the simulator's order in auto in the same run, packets
-published of packets fed, and how long after its write the last packet was published.
+published of packets fed, the share published on their 26th byte (within half a packet period
+of the write: a packet held for the next one arrives a whole period late), and how long after
+its write the last packet was published.
 
     python bench/latency.py [--packets N] [--rate HZ] [--runs N] [--rust] [--compiled]
     python bench/latency.py --orders [--packets N] [--runs N]
@@ -529,6 +531,8 @@ def run_orders(count: int, rate: float, runs: int) -> None:
     p99s: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     published: dict[int, list[int]] = {i: [] for i in range(len(rows))}
     last_ms: dict[int, list[float]] = {i: [] for i in range(len(rows))}
+    on_time: dict[int, list[float]] = {i: [] for i in range(len(rows))}
+    half_period_ns = 0.5e9 / rate
     for _ in range(runs):  # each run measures every row, the simulator's order first
         for i, (_, order, irregular, source) in enumerate(rows):
             lat, n, last = measure_order(ordered_packets(order, count, irregular), rate, source)
@@ -538,6 +542,8 @@ def run_orders(count: int, rate: float, runs: int) -> None:
                 p99s[i].append(p)
             published[i].append(n)
             last_ms[i].append(last / 1e6 if last >= 0 else float("inf"))
+            sent = count - WARMUP  # the packets ``lat`` may hold, published or not
+            on_time[i].append(sum(x < half_period_ns for x in lat) / sent if sent else 0.0)
     print(f"{count} packets at {rate:.0f} Hz per row, {runs} run(s); median over runs (range); "
           f"ratio: this row's median to the simulator's order in auto")
     base = statistics.median(medians[0]) if medians[0] else float("nan")
@@ -547,7 +553,8 @@ def run_orders(count: int, rate: float, runs: int) -> None:
         last = max(last_ms[i])
         print(f"{name}, --source {source}:\n    median {spread(ms) if ms else '-'} ms  p99 "
               f"{spread(p99s[i]) if ms else '-'} ms  ratio {ratio:.2f}x  published "
-              f"{min(published[i])}/{count}  last packet "
+              f"{min(published[i])}/{count}  on the 26th byte {min(on_time[i]):.1%}  "
+              f"last packet "
               f"{'never' if last == float('inf') else f'{last:.1f} ms'} after its write "
               f"(worst run)")
 

@@ -12,10 +12,8 @@ from typing import Any
 from gateway import __version__
 from ifi_client.protocol import wire
 from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
-from ifi_client.protocol.names import MapError, load_map
 from ifi_client.protocol.recording import CaptureError, Damage
 from ifi_client.protocol.stream import SOURCES
-from ifi_client.simulator import PACKET_RATE_HZ, FaultInjector, Faults, Simulator
 from ifi_client.tools.args import (
     OneLineParser,
     UsageError,
@@ -36,7 +34,9 @@ from ifi_client.tools.decode import (
 )
 
 
-def _faults(text: str) -> Faults:
+def _faults(text: str) -> Any:
+    from ifi_client.simulator import Faults  # only simulate needs it: decode starts faster
+
     try:
         return Faults.parse(text)
     except ValueError as e:
@@ -101,7 +101,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     length.add_argument("--packets", type=int_range(1, 10**9, "packets"))
     length.add_argument("--seconds", type=positive_float)
     p.add_argument("--out", metavar="FILE", help="output file (default stdout)")
-    p.add_argument("--faults", type=_faults, default=Faults(), metavar="SPEC",
+    p.add_argument("--faults", type=_faults, default=None, metavar="SPEC",
                    help="damage to add, e.g. noise=0.01,drop=0.005,flip=0.002,marker=0.002 "
                         "or all=0.01 (rates per packet)")
     p.add_argument("--seed", type=int, default=0)
@@ -119,6 +119,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
         return accept_capture(args.file, args.source, args.confirm, args.team, args.channel)
     team_map = None
     if args.map:
+        from ifi_client.protocol.names import MapError, load_map
+
         try:
             team_map = load_map(args.map)
         except MapError as e:
@@ -192,6 +194,8 @@ def _both(first: Any, second: Any) -> Any:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from ifi_client.simulator import PACKET_RATE_HZ, FaultInjector, Simulator
+
     sim = Simulator(source=args.source, team=args.team, channel=args.channel, seed=args.seed)
     if args.packets is not None:
         count = args.packets
@@ -204,7 +208,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         out = open(args.out, "wb") if args.out else sys.stdout.buffer
     except OSError as e:
         raise UsageError(f"cannot write {args.out}: {e.strerror}") from None
-    injector = FaultInjector(args.faults, seed=args.seed + 1) if args.faults.any else None
+    faults = args.faults
+    injector = FaultInjector(faults, seed=args.seed + 1) if faults and faults.any else None
     try:
         batch = []
         for packet in sim.packets(count):

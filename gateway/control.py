@@ -139,7 +139,9 @@ def apply(source: ReplaySource, command: Command) -> str:
 
 
 class Throttle:
-    """At most one log line a ``period``; the next says how many were left out."""
+    """At most one log line of a kind a ``period`` (from any thread); the next line that goes
+    out says how many were left out, so a flood is counted without filling the log. Replay
+    commands and the serial line's team flood both use it."""
 
     def __init__(self, period: float) -> None:
         self.period = period

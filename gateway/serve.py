@@ -24,7 +24,7 @@ from typing import Any, NamedTuple
 import zenoh
 
 from gateway import __version__, history
-from gateway.control import Controller
+from gateway.control import Controller, Throttle
 from gateway.publisher import MAX_TEAMS, Publisher, PublisherError
 from gateway.sources import (
     Jumped,
@@ -352,7 +352,7 @@ class Gateway:
                 case SyncAcquired(team=team):
                     seen = self.teams_seen
                     if team not in seen:
-                        self._team_log.info("in sync: team %d", team)
+                        self._team_log.log(logging.INFO, "in sync: team %d", team)
                         if self.team_map is not None:  # cached like every key, for late joiners
                             self.publisher.put(keys.map_key(self.prefix, team),
                                                self._map_payload, team)
@@ -362,7 +362,7 @@ class Gateway:
                         seen.move_to_end(team)
                     seen[team] = None
                 case TeamChanged(old=old, new=new):
-                    self._team_log.info("team changed from %d to %d", old, new)
+                    self._team_log.log(logging.INFO, "team changed from %d to %d", old, new)
                 case SourceDetected(source=source):
                     log.info("stream mode: %s", source)
                 case SourceChanged(old=old, new=new, offset=offset):
@@ -493,27 +493,6 @@ class Gateway:
             self._due_maps()
             if self.stop.wait(1.0):
                 return
-
-
-class Throttle:
-    """Log lines of one kind at most once a ``period``; the next line that goes out says how
-    many were left out, so a flood is counted without filling the log."""
-
-    def __init__(self, period: float) -> None:
-        self.period = period
-        self._at = float("-inf")
-        self.suppressed = 0
-
-    def info(self, fmt: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._at < self.period:
-            self.suppressed += 1
-            return
-        self._at = now
-        if self.suppressed:
-            fmt += f" ({self.suppressed} more like it in the last seconds)"
-            self.suppressed = 0
-        log.info(fmt, *args)
 
 
 def close_quietly(rec: RecordingWriter) -> None:

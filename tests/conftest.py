@@ -102,3 +102,31 @@ def procs() -> Iterator[list[Any]]:
     yield started
     for p in started:
         p.stop()
+
+
+# -- ifi-web's hub on a clock the test turns (test_web_hub.py, test_web_robots.py) -------------
+
+NOW_S = 1_765_000_100.0  # the vectors' frames were read 100 s before this
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.wall = NOW_S
+        self.mono = 1000.0
+
+    def advance(self, seconds: float) -> None:
+        self.wall += seconds
+        self.mono += seconds
+
+
+@pytest.fixture
+def clock() -> Clock:
+    return Clock()
+
+
+@pytest.fixture
+def hub(clock: Clock) -> Any:
+    """A hub whose wall and monotonic clocks are ``clock``'s."""
+    from ifi_client.tools.web.hub import Hub
+
+    return Hub(wall=lambda: clock.wall, mono=lambda: clock.mono)

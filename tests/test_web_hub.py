@@ -8,24 +8,12 @@ import json
 from typing import Any
 
 import pytest
-from conftest import load_vectors
+from conftest import Clock, load_vectors
 
 from ifi_client.protocol.messages import Health, LegacyFrame, StatusFrame
 from ifi_client.protocol.validate import decode_message
 from ifi_client.tools.web import hub as hub_module
 from ifi_client.tools.web.hub import Hub, Page
-
-NOW_S = 1_765_000_100.0  # the vectors' frames were read 100 s before this
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.wall = NOW_S
-        self.mono = 1000.0
-
-    def advance(self, seconds: float) -> None:
-        self.wall += seconds
-        self.mono += seconds
 
 
 def _vector(kind: str) -> Any:
@@ -37,14 +25,6 @@ LEGACY: LegacyFrame = _vector("legacy")
 HEALTH: Health = _vector("health")
 
 
-@pytest.fixture
-def clock() -> Clock:
-    return Clock()
-
-
-@pytest.fixture
-def hub(clock: Clock) -> Hub:
-    return Hub(wall=lambda: clock.wall, mono=lambda: clock.mono)
 
 
 def _page(hub: Hub) -> Page:

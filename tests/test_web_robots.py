@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
-from conftest import load_vectors
+from conftest import NOW_S, Clock, load_vectors
 
 from ifi_client.protocol.messages import ExtendedFrame, Health, LegacyFrame, StatusFrame
 from ifi_client.protocol.validate import decode_message
@@ -23,8 +23,6 @@ from ifi_client.tools.watch import AllView, visible_len
 from ifi_client.tools.web import hub as hub_module
 from ifi_client.tools.web.app import make_app
 from ifi_client.tools.web.hub import Hub, Page
-
-NOW_S = 1_765_000_100.0
 
 
 def _vector(kind: str) -> Any:
@@ -41,24 +39,8 @@ def status(team: int, at: float, **changes: Any) -> StatusFrame:
     return dataclasses.replace(STATUS, team=team, rx_time_ns=int(at * 1e9), **changes)
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.wall = NOW_S
-        self.mono = 1000.0
-
-    def advance(self, seconds: float) -> None:
-        self.wall += seconds
-        self.mono += seconds
 
 
-@pytest.fixture
-def clock() -> Clock:
-    return Clock()
-
-
-@pytest.fixture
-def hub(clock: Clock) -> Hub:
-    return Hub(wall=lambda: clock.wall, mono=lambda: clock.mono)
 
 
 # -- the robots table ----------------------------------------------------------------------

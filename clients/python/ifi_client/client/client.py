@@ -560,10 +560,21 @@ class Client:
         (or, pinned, come from another session) are skipped: the first valid one wins."""
         if frame not in KINDS:
             raise keys.KeyExprError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
-        sources = self.sources
         key = self.key(frame, team)
+        for msg, session in self._frame_replies(key, key, frame, timeout):
+            self.sources.heard(msg.team, session)  # type: ignore[union-attr]
+            return msg
+        return None
+
+    def _frame_replies(self, selector: str, key: str, frame: str,
+                       timeout: float) -> Iterator[tuple[Message, str | None]]:
+        """The replies to ``selector`` that pass the checks, each with the session it came
+        from: under a key of ``frame``'s kind, from a session the pin accepts, a valid
+        message (the rest are skipped)."""
+        sources = self.sources
         with _zenoh_errors(f"cannot query {key}"):
-            for reply in self.session.get(key, timeout=timeout, consolidation=_ALL_REPLIES):
+            for reply in self.session.get(selector, timeout=timeout,
+                                          consolidation=_ALL_REPLIES):
                 if reply.ok is None:
                     continue
                 parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
@@ -573,13 +584,10 @@ class Client:
                 if not sources.accept(session):
                     continue
                 try:
-                    msg = decode_message(reply.ok.payload.to_bytes(), parsed.kind,
-                                         parsed.team)
+                    msg = decode_message(reply.ok.payload.to_bytes(), parsed.kind, parsed.team)
                 except MessageError:
                     continue
-                sources.heard(parsed.team, session)
-                return msg
-        return None
+                yield msg, session
 
     def history(self, frame: str, team: int, since: float = 300.0, until: float | None = None,
                 timeout: float = 10.0) -> list[Message]:
@@ -604,22 +612,8 @@ class Client:
         selector = f"{key}?_time=[now(-{since:.3f}s)..{end}]"
         sources = self.sources
         by_session: dict[str | None, list[Message]] = {}
-        with _zenoh_errors(f"cannot query {key}"):
-            for reply in self.session.get(selector, timeout=timeout,
-                                          consolidation=_ALL_REPLIES):
-                if reply.ok is None:
-                    continue
-                parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
-                if not isinstance(parsed, FrameKey) or parsed.kind != frame \
-                        or parsed.team != team:
-                    continue
-                session = reply_session(reply)
-                if not sources.accept(session):
-                    continue
-                try:
-                    msg = decode_message(reply.ok.payload.to_bytes(), parsed.kind, parsed.team)
-                except MessageError:
-                    continue
+        for msg, session in self._frame_replies(selector, key, frame, timeout):
+            if msg.team == team:  # type: ignore[union-attr]
                 by_session.setdefault(session, []).append(msg)
         if not by_session:
             return []

@@ -6,20 +6,24 @@ gateway published in the last two minutes, oldest first. The time range is Zenoh
 parameter ``_time`` (the syntax of Zenoh's ``TimeRange``; ``parse_time_range`` reads it, since
 the Python API has no parser of its own).
 
-One entry a packet: (publish time, team, kind, frame message, raw message), so the store costs
-one append on the live path. Bounded twice: by age (``seconds``) and by count (``seconds``
-times ``MAX_RATE``, the most packets a second a 19200-baud line can carry), so a replay at
-``--speed max`` or a flood of teams cannot grow it further. At 40 packets a second the default
-5 minutes hold 12,000 packets, about 9 MB (a packet's two messages are about 580 bytes); the
-count bound caps it near 17 MB whatever arrives.
+One entry a packet: (read time, team, kind, frame message, raw message), so the store costs
+one append on the live path. Bounded twice: by count (``seconds`` times ``MAX_RATE``, the most
+packets a second a 19200-baud line can carry), so a replay at ``--speed max`` or a flood of
+teams cannot grow it further, and by age (``seconds``), which ``prune`` applies: the gateway
+calls it once a second from its health thread, so the reader pays for nothing but the append.
+At 40 packets a second the default 5 minutes hold 12,000 packets (and up to a second more
+until the next prune), about 9 MB (a packet's two messages are about 580 bytes); the count
+bound caps it near 17 MB whatever arrives.
 
-Pure: no Zenoh, no clock of its own (times come in with each call).
+Pure: no Zenoh, no clock of its own (times come in with each call); the reader and the health
+thread may share it.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from datetime import datetime
@@ -105,14 +109,13 @@ def parse_time_range(text: str, now_ns: int) -> TimeRange:
 
 
 class Entry(NamedTuple):
+    """One packet as ``between`` reads it (stored as a plain tuple of the same fields)."""
+
     t_ns: int
     team: int
     kind: str
     frame: bytes
     raw: bytes
-
-
-_new = tuple.__new__
 
 
 class History:
@@ -122,23 +125,33 @@ class History:
         self.seconds = seconds
         self._window_ns = int(seconds * 1e9)
         self.capacity = max(1, int(seconds * MAX_RATE))
-        self._entries: deque[Entry] = deque(maxlen=self.capacity)
+        self._entries: deque[tuple[int, int, str, bytes, bytes]] = deque(maxlen=self.capacity)
+        self._prune_lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self._entries)
 
     def add(self, t_ns: int, team: int, kind: str, frame: bytes, raw: bytes) -> None:
-        """One packet, on the live path: one append, and what aged out dropped."""
+        """One packet, on the live path: one append (the count bound drops the oldest)."""
+        self._entries.append((t_ns, team, kind, frame, raw))
+
+    def prune(self, now_ns: int) -> int:
+        """Drop what is older than the window at ``now_ns``; how many went. Safe beside
+        ``add`` on another thread: a deque's append and popleft each hold the GIL."""
+        oldest = now_ns - self._window_ns
         entries = self._entries
-        entries.append(_new(Entry, (t_ns, team, kind, frame, raw)))  # no __new__ call
-        oldest = t_ns - self._window_ns
-        while entries[0].t_ns < oldest:
-            entries.popleft()
+        dropped = 0
+        with self._prune_lock:
+            while entries and entries[0][0] < oldest:
+                entries.popleft()
+                dropped += 1
+        return dropped
 
     def forget(self, team: int) -> None:
         """A team the gateway no longer keeps (``MAX_TEAMS``): its packets go too."""
-        kept = [e for e in self._entries if e.team != team]
-        self._entries = deque(kept, maxlen=self.capacity)
+        with self._prune_lock:  # list() copies in one step, whatever another thread does
+            kept = [e for e in list(self._entries) if e[1] != team]
+            self._entries = deque(kept, maxlen=self.capacity)
 
     def between(self, when: TimeRange, wanted: Callable[[str], bool],
                 prefix: str) -> Iterator[tuple[str, bytes]]:
@@ -146,7 +159,7 @@ class History:
         first: a packet's frame on ``<prefix>/<team>/<kind>`` and its raw twin on
         ``<prefix>/<team>/raw``."""
         answers: dict[tuple[int, str], tuple[str | None, str | None]] = {}
-        for e in list(self._entries):  # a snapshot: the reader appends meanwhile
+        for e in map(Entry._make, list(self._entries)):  # a snapshot: the reader appends
             if not when.start_ns <= e.t_ns <= when.end_ns:
                 continue
             pair = answers.get((e.team, e.kind))

@@ -87,6 +87,19 @@ class SessionState(str, Enum):
         return self.value
 
 
+def declare_publisher(session: zenoh.Session, key: str) -> Any:
+    """The publisher of one key, as the gateway declares it (see the module's words): the
+    benchmarks' bare loops put through the same."""
+    return zenoh.ext.declare_advanced_publisher(
+        session, key,
+        encoding=MSGPACK_ENCODING,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=priority_of(key),
+        cache=zenoh.ext.CacheConfig(max_samples=1),
+        publisher_detection=True,
+    )
+
+
 class PublisherError(Exception):
     """The session cannot be opened as configured; one line for the user."""
 
@@ -209,14 +222,7 @@ class Publisher:
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None and self.session is not None:
-                    pub = zenoh.ext.declare_advanced_publisher(
-                        self.session, key,
-                        encoding=MSGPACK_ENCODING,
-                        congestion_control=zenoh.CongestionControl.DROP,
-                        priority=priority_of(key),
-                        cache=zenoh.ext.CacheConfig(max_samples=1),
-                        publisher_detection=True,
-                    )
+                    pub = declare_publisher(self.session, key)
                     self._pubs[key] = pub
         return pub
 
@@ -242,10 +248,11 @@ class Publisher:
                 self.error = _one_line(e)
                 log.warning("zenoh: put %s: %s", key, self.error)
 
-    def put_packet(self, team: int, kind: str, frame: bytes, raw: bytes) -> None:
+    def put_packet(self, team: int, kind: str, frame: bytes, raw: bytes, t_ns: int) -> None:
         """A packet's frame and raw message, back to back: ``put`` of each on
         ``<prefix>/<team>/<kind>`` and ``<prefix>/<team>/raw``, the live path's one call a
-        packet. After a team and kind's first packet, both puts go straight to their
+        packet; ``t_ns`` (its read time, the messages' ``rx_time_ns``) stamps it in the
+        history. After a team and kind's first packet, both puts go straight to their
         publishers, and the bookkeeping (latest values, history) follows them: on a line
         where every packet meets cold caches, each line of Python a packet runs is time."""
         pair = self._pairs.get((team, kind))
@@ -267,7 +274,12 @@ class Publisher:
             latest[frame_key] = frame
             latest[raw_key] = raw
         if self.history is not None:
-            self.history.add(time.time_ns(), team, kind, frame, raw)
+            self.history.add(t_ns, team, kind, frame, raw)
+
+    def prune_history(self) -> None:
+        """Drop what has aged out of the history (the health thread, once a second)."""
+        if self.history is not None:
+            self.history.prune(time.time_ns())
 
     def _first_packet(self, team: int, kind: str, frame: bytes, raw: bytes) -> None:
         base = f"{self.prefix}/{team}/"  # keys.frame_key's form

@@ -250,7 +250,7 @@ class Gateway:
             packet = self.decoder.next_packet(data, t)
             if packet is not None:
                 if packet.__class__ is Encoded:
-                    self.publisher.put_packet(*packet)
+                    self.publisher.put_packet(*packet, t)
                     if self._maps_due:
                         self.republish_maps()
                 else:
@@ -380,7 +380,7 @@ class Gateway:
     def publish(self, packet: Encoded) -> None:
         # Both encoded first, then put back to back: Zenoh's TX thread, woken by the first,
         # finds the second already queued and sends both in one write (one wake-up, not two).
-        self.publisher.put_packet(*packet)
+        self.publisher.put_packet(*packet, time.time_ns())
         if self._maps_due:
             self.republish_maps()
 
@@ -490,6 +490,7 @@ class Gateway:
             if self.controller is not None:  # once the session is open
                 self.controller.declare(self.publisher.session)
             self.publish_health()
+            self.publisher.prune_history()
             self._due_maps()
             if self.stop.wait(1.0):
                 return

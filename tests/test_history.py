@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from datetime import datetime, timezone
 
 import pytest
@@ -45,12 +46,16 @@ def _fill(h: History, n: int, every_ns: int, teams: tuple[int, ...] = (1234,)) -
         h.add(i * every_ns, team, "status", b"f%d" % i, b"r%d" % i)
 
 
-def test_what_ages_out_is_dropped_as_packets_arrive() -> None:
+def test_what_ages_out_is_dropped_at_each_prune() -> None:
     h = History(seconds=10)
     _fill(h, 400, S // 40)  # 10 s at 40 Hz
+    assert h.prune(10 * S) == 0
     assert len(h) == 400
     h.add(20 * S, 1234, "status", b"late", b"r")
-    assert len(h) == 1
+    assert len(h) == 401  # adding drops only what the count bound must
+    assert h.prune(20 * S) == 400
+    assert [p for _, p in h.between(TimeRange(0, 2**62), lambda k: True, "ifi")] == [
+        b"late", b"r"]
 
 
 def test_the_count_bound_holds_whatever_the_rate() -> None:
@@ -80,3 +85,36 @@ def test_a_forgotten_team_leaves_the_history_too() -> None:
     teams = {k.split("/")[1] for k, _ in h.between(TimeRange(0, S), lambda k: True, "ifi")}
     assert teams == {"1", "3"}
     assert len(h) == 20
+
+
+def test_pruning_on_another_thread_beside_the_reader_keeps_the_whole_window() -> None:
+    """The health thread prunes while the reader adds and forgets: nothing raises, and what
+    is left is exactly the window's packets."""
+    h = History(seconds=5)  # 40 Hz: the window holds 200 packets, the count bound 375
+    step = S // 40
+    newest = [0]
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def health() -> None:
+        try:
+            for _ in range(1_000_000):  # bounded; ends when the reader is done
+                if done.is_set():
+                    return
+                h.prune(newest[0])
+        except BaseException as e:  # reported by the assertion below
+            errors.append(e)
+
+    thread = threading.Thread(target=health)
+    thread.start()
+    for i in range(4_000):  # 100 s of packets
+        h.add(i * step, 1234, "status", b"f%d" % i, b"r")
+        newest[0] = i * step
+        if i % 500 == 0:
+            h.forget(99)  # copies the store while the other thread prunes
+    done.set()
+    thread.join(timeout=10)
+    assert not errors and not thread.is_alive()
+    h.prune(newest[0])
+    frames = [p for k, p in h.between(TimeRange(0, 2**62), lambda k: True, "ifi") if p != b"r"]
+    assert frames == [b"f%d" % i for i in range(3_999 - 200, 4_000)]

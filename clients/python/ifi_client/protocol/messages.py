@@ -16,6 +16,7 @@ immutable named tuples shared from lookup tables.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, NamedTuple
 
@@ -294,14 +295,27 @@ class Health:
     replay: ReplayState | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["teams_seen"] = list(self.teams_seen)
-        if self.replay is not None:
-            out["replay"] = self.replay.to_dict()
-        return out
+        """The wire map, in the fields' order (compiled below, as each frame's is: a gateway
+        composes one a second, cold, where walking ``fields()`` cost more than the rest)."""
+        raise NotImplementedError
 
     def to_msgpack(self) -> bytes:
         return _pack(self.to_dict())
+
+
+def _compile_health_to_dict() -> Callable[[Health], dict[str, Any]]:
+    special = {"teams_seen": "list(o.teams_seen)",
+               "replay": "None if o.replay is None else o.replay.to_dict()"}
+    items = [f"{f.name!r}: {special.get(f.name, f'o.{f.name}')}" for f in fields(Health)]
+    env: dict[str, Any] = {}
+    exec("def to_dict(o):\n    return {" + ", ".join(items) + "}\n", env)
+    fn = env["to_dict"]
+    fn.__doc__ = Health.to_dict.__doc__
+    fn.__qualname__ = "Health.to_dict"
+    return fn  # type: ignore[no-any-return]
+
+
+Health.to_dict = _compile_health_to_dict()  # type: ignore[method-assign]
 
 
 Message = Frame | RawPacket | Health

@@ -5,13 +5,15 @@ raw packets and health).
 The baseline, run in the same script on a pty and subscriber of its own: the bare loop of
 ``bench/latency.py`` (``role_pub_bare``), which selects on the pty, reads, and puts what the
 gateway puts for each packet (its frame and raw message on the same keys, the same sizes, made
-ahead) and a health message once a second, with the gateway's session settings and plain
-publishers, nothing decoded or encoded. The subscriber counts the samples and bytes each
-delivers, so the two are seen to put the same. Between them, to tell where the gateway's extra
-time goes: the same bare loop with the gateway's decoder and encoders in it, putting what they
-make. Also printed: each idle (no packets) over the same wall time, the peak RSS of a bare
-Python process holding one Zenoh session, and with ``--threads`` the CPU by thread (the reader,
-Zenoh's own threads).
+ahead) and a health message once a second, with the gateway's session settings and publishers
+(zenoh-ext's AdvancedPublisher, whose one-sample cache gives late joiners the latest value;
+the compiled floor puts through the same), nothing decoded or encoded. The subscriber counts
+the samples and bytes each delivers, so the two are seen to put the same. Beside it, the same
+loop with Zenoh's plain publishers, which shows what that cache costs. Between them, to tell
+where the gateway's extra time goes: the bare loop with the gateway's decoder and encoders in
+it, putting what they make. Also printed: each idle (no packets) over the same wall time, the
+peak RSS of a bare Python process holding one Zenoh session, and with ``--threads`` the CPU by
+thread (the reader, Zenoh's own threads).
 CPU is every thread's time on CPU from /proc/<pid>/task/*/schedstat (nanoseconds, where
 /proc/<pid>/stat counts 10 ms ticks); voluntary context switches count the wake-ups. Runs
 alternate gateway and baseline; medians, the spread and the load average are printed. Aims:
@@ -178,7 +180,7 @@ def run_one(kind: str, packets: int, rate: float, trickle: bool = False,
                                 text=True)
         wait_line(proc, "ready", "the compiled loop")
     else:
-        extra = ["decoding"] if kind == "decoding" else []
+        extra = {"decoding": ["decoding"], "plain": ["plain"]}.get(kind, [])
         proc = subprocess.Popen([sys.executable, str(LATENCY), "pub-bare", os.ttyname(slave),
                                  str(port), str(packets), *extra], stdout=subprocess.PIPE,
                                 text=True, env=ENV)
@@ -253,10 +255,12 @@ def main() -> None:
     compiled: list[dict[str, Any]] = []
     gw: list[dict[str, Any]] = []
     bare: list[dict[str, Any]] = []
+    plain: list[dict[str, Any]] = []
     decoding: list[dict[str, Any]] = []
     for _ in range(args.runs):
         gw.append(run_one("gateway", args.packets, args.rate, args.trickle, args.threads))
         bare.append(run_one("bare", args.packets, args.rate, args.trickle, args.threads))
+        plain.append(run_one("plain", args.packets, args.rate, args.trickle))
         decoding.append(run_one("decoding", args.packets, args.rate, args.trickle))
         if args.compiled:
             compiled.append(run_one("compiled", args.packets, args.rate, args.trickle))
@@ -289,12 +293,17 @@ def main() -> None:
           f"subscriber on ifi/**; median (range); load average {load[0]:.1f} at the start, "
           f"{load_end[0]:.1f} at the end (2 cores here)")
     row("gateway", gw)
-    row("bare loop, the same samples", bare)
+    row("bare loop, the same samples through the same publishers", bare)
+    row("bare loop with plain publishers (no late joiners' cache)", plain)
     row("bare loop with the gateway's decoder and encoders in it", decoding)
     if compiled:
         row("compiled floor (Rust: read, decode, put frame and raw; no health)", compiled)
     ratios = [g["pct"] / b["pct"] for g, b in zip(gw, bare)]
     print(f"ratio gateway/bare loop, run by run: {spread(ratios)}")
+    print(f"ratio gateway/bare loop with plain publishers, run by run: "
+          f"{spread([g['pct'] / b['pct'] for g, b in zip(gw, plain)])}")
+    print(f"ratio bare loop/bare loop with plain publishers (the cache), run by run: "
+          f"{spread([b['pct'] / q['pct'] for b, q in zip(bare, plain)])}")
     print(f"ratio bare loop with the decoder and encoders/bare loop, run by run: "
           f"{spread([d['pct'] / b['pct'] for d, b in zip(decoding, bare)])}")
     idle = [g["idle_pct"] / b["idle_pct"] for g, b in zip(gw, bare)]

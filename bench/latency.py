@@ -7,10 +7,12 @@ all processes on one Linux machine share. Printed: median and p99 of each, and t
 Also the engine's floor: a bare Python loop in the gateway's place that selects on the pty,
 reads, and puts what the gateway puts for each packet (its frame and raw message on the same
 keys, the same sizes, made ahead; health once a second), with the gateway's session settings
-and nothing decoded or encoded, to a plain Python subscriber on the frame keys whose callback
-keeps the payload; and the gateway to the same subscriber, with its ratio to that bare loop
-(aim: 1.2x). The pty hop and a publisher woken from idle are what the bare loop adds to raw
-Zenoh. Aim for the typed path: gateway median within 1.3x of raw Zenoh, p99 under 3 ms.
+and publishers and nothing decoded or encoded, to a plain Python subscriber on the frame keys
+whose callback keeps the payload; the same loop with Zenoh's plain publishers (what the
+AdvancedPublisher's cache for late joiners costs); and the gateway to the same subscriber,
+with its ratio to each bare loop (aim: 1.2x the first). The pty hop and a publisher woken from
+idle are what the bare loop adds to raw Zenoh. Aim for the typed path: gateway median within
+1.3x of raw Zenoh, p99 under 3 ms.
 
 ``--rust`` also times the path to the Rust client's typed callback (examples/latency_sub.rs);
 ``--compiled`` also runs the compiled read-decode-put floor (examples/live_floor.rs: the Rust
@@ -215,20 +217,24 @@ def bare_health() -> bytes:
         serial_low_latency=False, latency_timer_ms=None).to_msgpack()
 
 
-def role_pub_bare(tty_path: str, port: int, count: int, decoding: bool = False) -> None:
+def role_pub_bare(tty_path: str, port: int, count: int, decoding: bool = False,
+                  plain: bool = False) -> None:
     """The bare loop: select on the pty, read, and put what the gateway puts for each packet
     (its frame and raw message, made ahead by ``bare_samples``: the same keys and sizes), and a
-    health message once a second; the same session settings as the gateway, plain publishers,
-    nothing decoded or encoded. Packets are counted as they arrive whole.
+    health message once a second; the same session settings and publishers as the gateway
+    (``gateway.publisher.declare_publisher``: zenoh-ext's AdvancedPublisher with its one-sample
+    cache, as the compiled floor has too), nothing decoded or encoded. Packets are counted as
+    they arrive whole.
 
     ``decoding``: the same loop with the gateway's decoder and encoders in it (a
     ``StreamDecoder`` with ``serve``'s builder; each packet it makes put as made), to tell
-    what decoding costs from what the rest of the gateway does."""
+    what decoding costs from what the rest of the gateway does. ``plain``: Zenoh's plain
+    publishers instead (no cache for late joiners), to show what the cache costs."""
     import select
 
     import zenoh
 
-    from gateway.publisher import _tune_for_telemetry, priority_of
+    from gateway.publisher import _tune_for_telemetry, declare_publisher, priority_of
     from ifi_client.client.session import SessionOptions
     from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
     from ifi_client.protocol.messages import MSGPACK_ENCODING
@@ -241,6 +247,8 @@ def role_pub_bare(tty_path: str, port: int, count: int, decoding: bool = False) 
     _tune_for_telemetry(config)
     with zenoh.open(config) as z:
         def publisher(key: str):
+            if not plain:
+                return declare_publisher(z, key)
             return z.declare_publisher(key, encoding=MSGPACK_ENCODING,
                                        congestion_control=zenoh.CongestionControl.DROP,
                                        priority=priority_of(key))
@@ -435,16 +443,17 @@ def measure_raw(count: int, rate: float, size: int) -> list[int]:
     return [got[i] - sent[i] for i in sent if i in got]
 
 
-def measure_bare(count: int, rate: float) -> list[int]:
-    """Through the bare loop (role_pub_bare) in the gateway's place to the same plain
-    subscriber as ``measure_plain``'s."""
+def measure_bare(count: int, rate: float, plain: bool = False) -> list[int]:
+    """Through the bare loop (role_pub_bare; ``plain``: with plain publishers) in the
+    gateway's place to the same plain subscriber as ``measure_plain``'s."""
     from ifi_client.simulator import Simulator
 
     sim = Simulator()
     master, slave = os.openpty()
     tty.setraw(slave)
     port = free_port()
-    pub = spawn("pub-bare", os.ttyname(slave), str(port), str(count + WARMUP))
+    pub = spawn("pub-bare", os.ttyname(slave), str(port), str(count + WARMUP),
+                *(["plain"] if plain else []))
     try:
         ready(pub)
         sub = subprocess.Popen([sys.executable, __file__, "sub-plain", str(port),
@@ -568,7 +577,8 @@ def main() -> None:
         elif role == "sub-plain":
             role_sub_plain(int(rest[0]), int(rest[1]))
         elif role == "pub-bare":
-            role_pub_bare(rest[0], int(rest[1]), int(rest[2]), rest[3:] == ["decoding"])
+            role_pub_bare(rest[0], int(rest[1]), int(rest[2]), "decoding" in rest[3:],
+                          "plain" in rest[3:])
         elif role == "sub-gateway":
             role_sub_gateway(int(rest[0]), int(rest[1]))
         elif role == "sub-raw":
@@ -615,6 +625,7 @@ def main() -> None:
     paths: list[tuple[str, Callable[[], list[int]]]] = [
         (RAW, lambda: measure_raw(n, rate, size)),
         (BARE, lambda: measure_bare(n, rate)),
+        (BARE_PLAIN, lambda: measure_bare(n, rate, plain=True)),
         (PLAIN, lambda: measure_plain(n, rate)),
         ("gateway to the Python client's typed callback", gateway),
     ]
@@ -653,10 +664,13 @@ def main() -> None:
             per_run = [m / r for m, r in zip(ms, medians[RAW], strict=True)]
             print(f"\n    ratio to raw Zenoh {ratio:.2f}x (medians over runs; run by run "
                   f"{min(per_run):.2f}-{max(per_run):.2f}x)", end="")
-        if name == PLAIN and len(ms) == len(medians[BARE]):
-            ratio = statistics.median(ms) / statistics.median(medians[BARE])
-            per_run = [m / b for m, b in zip(ms, medians[BARE], strict=True)]
-            print(f"\n    ratio to the bare loop {ratio:.2f}x (run by run "
+        for floor, words in ((BARE, "the bare loop"),
+                             (BARE_PLAIN, "the bare loop with plain publishers")):
+            if name != PLAIN or len(ms) != len(medians[floor]):
+                continue
+            ratio = statistics.median(ms) / statistics.median(medians[floor])
+            per_run = [m / b for m, b in zip(ms, medians[floor], strict=True)]
+            print(f"\n    ratio to {words} {ratio:.2f}x (run by run "
                   f"{min(per_run):.2f}-{max(per_run):.2f}x)", end="")
         print()
         if name.startswith("gateway to the Python client"):
@@ -668,7 +682,9 @@ def main() -> None:
 
 RAW = "raw Zenoh between two processes (the baseline)"
 BARE = ("the bare loop in the gateway's place (reads the pty, puts what the gateway puts, made "
-        "ahead) to a plain Python subscriber (the engine's floor)")
+        "ahead, through the gateway's publishers) to a plain Python subscriber (the engine's "
+        "floor)")
+BARE_PLAIN = "the same bare loop with Zenoh's plain publishers (no late joiners' cache)"
 PLAIN = ("gateway to a plain Python subscriber (its callback keeps the payload, as the raw "
          "baseline's does: no check, no typed message)")
 

@@ -34,6 +34,7 @@ from ifi_client.protocol import keys
 DEFAULT_SECONDS = 300.0
 MAX_RATE = 75  # packets a second: 19200 baud, 10 bits a byte, 26 bytes a packet is 73.8
 MAX_RANGE_TEXT = 120  # a ``_time`` value longer than this is not a time range
+REFILL_S = 15.0  # the reply budget earns back one whole store in this long (ReplyBudget)
 
 _UNITS_NS = {"ns": 1, "n": 1, "u": 1_000, "us": 1_000, "µs": 1_000, "ms": 1_000_000,
              "s": 1_000_000_000, "m": 60_000_000_000, "h": 3_600_000_000_000,
@@ -173,3 +174,36 @@ class History:
                 yield pair[0], e.frame
             if pair[1] is not None:
                 yield pair[1], e.raw
+
+
+class ReplyBudget:
+    """How many history replies the gateway sends: a token bucket of ``rate`` replies a
+    second, at most ``burst`` at once. A query's answer is taken whole or refused whole, so a
+    laptop asking for the whole store again and again costs a bounded share of the gateway's
+    time (answering runs under the GIL the reader needs) and never a partial history. Safe
+    from several threads (Zenoh answers queries on its own)."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate = rate
+        self.burst = burst
+        self._tokens = float(burst)
+        self._at: float | None = None
+        self._lock = threading.Lock()
+
+    @classmethod
+    def for_store(cls, store: History) -> ReplyBudget:
+        """Two whole stores at once (each packet is two messages), then one every
+        ``REFILL_S``: about 3,000 replies a second for the default 5 minutes."""
+        whole = 2 * store.capacity
+        return cls(whole / REFILL_S, 2 * whole)
+
+    def take(self, n: int, now_s: float) -> bool:
+        """Spend ``n`` replies at ``now_s`` (a monotonic clock) if the bucket holds them."""
+        with self._lock:
+            if self._at is not None:
+                self._tokens = min(self.burst, self._tokens + (now_s - self._at) * self.rate)
+            self._at = now_s
+            if n > self._tokens:
+                return False
+            self._tokens -= n
+            return True

@@ -35,7 +35,8 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from gateway.history import History, TimeRangeError, parse_time_range
+from gateway.control import Throttle
+from gateway.history import History, ReplyBudget, TimeRangeError, parse_time_range
 from ifi_client.client.session import DIAGNOSE_EVERY_S, SessionOptions, describe, diagnose
 from ifi_client.protocol import keys
 from ifi_client.protocol.messages import MSGPACK_ENCODING
@@ -126,6 +127,9 @@ class Publisher:
         # puts without building a key or looking a publisher up (put_packet)
         self._pairs: dict[tuple[int, str], tuple[str, str, Any, Any]] = {}
         self.history = history  # what time-range queries are answered from; None: off
+        self._budget = ReplyBudget.for_store(history) if history is not None else None
+        self.history_refused = 0  # time-range queries refused by the budget
+        self._refused_log = Throttle(10.0)
         self.teams_forgotten = 0
         self._lock = threading.Lock()  # declarations come from the reader and health threads
         self._token: Any = None
@@ -350,6 +354,19 @@ class Publisher:
             probe.undeclare()
         return matched.is_set()
 
+    def _refuse(self, query: zenoh.Query, n: int) -> None:
+        """A time-range query over the reply budget: an error reply that says so, counted
+        in health and logged at most once every 10 s (the asker's words are not)."""
+        budget = self._budget
+        assert budget is not None
+        self.history_refused += 1
+        self._refused_log.log(logging.WARNING, "history: refused a time-range query for %d "
+                              "replies (the budget: %.0f a second after %d at once; %d refused "
+                              "so far)", n, budget.rate, budget.burst, self.history_refused)
+        query.reply_err(f"busy: history answers at most {budget.rate:.0f} replies a second "
+                        f"after {budget.burst} at once, and this query asks for {n}; retry "
+                        f"later or ask for a shorter range")
+
     def _on_query(self, query: zenoh.Query) -> None:
         """Latest values, or with ``_time`` in the selector, the history in that range."""
         try:
@@ -360,8 +377,13 @@ class Publisher:
                 except TimeRangeError as e:
                     query.reply_err(str(e))
                     return
-                expr = query.key_expr
-                for key, payload in self.history.between(when, expr.intersects, self.prefix):
+                answer = list(self.history.between(when, query.key_expr.intersects,
+                                                   self.prefix))
+                assert self._budget is not None
+                if not self._budget.take(len(answer), time.monotonic()):
+                    self._refuse(query, len(answer))
+                    return
+                for key, payload in answer:
                     query.reply(key, payload, encoding=MSGPACK_ENCODING)
                 return
             for key, payload in list(self._latest.items()):

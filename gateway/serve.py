@@ -463,6 +463,7 @@ class Gateway:
             published=self.publisher.published, recording=recording,
             extra={"zenoh_state": str(self.publisher.state), "zenoh_error": self.publisher.error,
                    "teams_forgotten": self.publisher.teams_forgotten,
+                   "history_refused": self.publisher.history_refused,
                    "layout_doubtful": stats.layout_doubtful, "alternating": stats.alternating,
                    "held_given_up": stats.held_given_up, "held_dropped": stats.held_dropped},
             recording_error=self.recording_error,

@@ -100,3 +100,44 @@ def test_a_pinned_client_takes_no_history_from_another_session(procs, tmp_path) 
     finally:
         q.undeclare()
         forger.close()
+
+
+def _raw_session(port: int) -> zenoh.Session:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(c)
+
+
+def test_a_laptop_asking_for_the_whole_store_again_and_again_is_refused_in_words(
+        procs, tmp_path) -> None:
+    # 2 s of history keep the replay's last 150 packets: 300 replies a whole answer, a
+    # budget of 600 at once and 20 a second after.
+    port, c = _replaying(procs, tmp_path, "--history-seconds", "2")
+    s = _raw_session(port)
+    try:
+        answers = []
+        for _ in range(3):  # back to back: the budget earns back a few replies meanwhile
+            replies = list(s.get("ifi/1234/**?_time=[..]", timeout=10))
+            answers.append(([r.ok.payload.to_bytes() for r in replies if r.ok is not None],
+                            [r.err.payload.to_string() for r in replies if r.err is not None]))
+        assert [len(ok) for ok, _ in answers[:2]] == [300, 300]
+        assert answers[:2] == [(answers[0][0], []), (answers[1][0], [])]
+        ok, errors = answers[2]
+        assert ok == [] and len(errors) == 1
+        assert errors[0].startswith("busy: history answers at most 20 replies a second after "
+                                    "600 at once, and this query asks for 300")
+        # The budget earns back (20 a second: the last 38 status frames in about 2 s), the
+        # latest values are not budgeted, and health counts the refusals.
+        status = wait_for(lambda: [r.ok.payload.to_bytes() for r in
+                                   s.get("ifi/1234/status?_time=[..]", timeout=10)
+                                   if r.ok is not None], 10, "the status history, later")
+        assert len(status) == len([e for e in _expected()[-150:] if e["frame"] == "status"])
+        assert c.latest("raw", 1234, timeout=2) is not None
+        wait_for(lambda: (h := c.health("test-gw", timeout=0.5)) is not None
+                 and h.extra.get("history_refused", 0) >= 1, 10, "history_refused in health")
+    finally:
+        s.close()
+    text = procs[0].text()
+    assert "history: refused a time-range query for 300 replies" in text

@@ -7,7 +7,15 @@ from datetime import datetime, timezone
 
 import pytest
 
-from gateway.history import MAX_RATE, History, TimeRange, TimeRangeError, parse_time_range
+from gateway.history import (
+    MAX_RATE,
+    REFILL_S,
+    History,
+    ReplyBudget,
+    TimeRange,
+    TimeRangeError,
+    parse_time_range,
+)
 
 S = 1_000_000_000
 NOW = 1_800_000_000 * S
@@ -118,3 +126,20 @@ def test_pruning_on_another_thread_beside_the_reader_keeps_the_whole_window() ->
     h.prune(newest[0])
     frames = [p for k, p in h.between(TimeRange(0, 2**62), lambda k: True, "ifi") if p != b"r"]
     assert frames == [b"f%d" % i for i in range(3_999 - 200, 4_000)]
+
+
+def test_the_reply_budget_takes_whole_answers_and_earns_back_at_its_rate() -> None:
+    b = ReplyBudget(rate=100.0, burst=500)
+    assert b.take(300, 0.0) and b.take(200, 0.0)
+    assert not b.take(1, 0.0)  # spent
+    assert not b.take(300, 2.0)  # 200 earned back: a 300-reply answer waits whole
+    assert b.take(200, 2.0)
+    assert b.take(500, 100.0) and not b.take(1, 100.0)  # never more than the burst
+
+
+def test_the_budget_for_a_store_allows_two_whole_stores_then_one_every_refill() -> None:
+    h = History(seconds=2)  # 150 packets: a whole answer is 300 replies
+    b = ReplyBudget.for_store(h)
+    assert (b.burst, b.rate) == (600, 300 / REFILL_S)
+    assert b.take(300, 0.0) and b.take(300, 0.0) and not b.take(300, 0.0)
+    assert b.take(300, REFILL_S)

@@ -686,21 +686,6 @@ class AdvantageScopeCsv:
         return [t.out.path for t in self._tables.values()]
 
 
-def _table_cells(frame: Frame) -> bytes:
-    """``wire.csv_encoder(kind, scale, table=True)``'s cells the plain way (tests/test_wire.py
-    holds the encoder to it). The table above no longer uses that encoder: its cells are
-    AdvantageScope's (dashed raw, breakers as an array), which that form is not."""
-    def cell(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, bytes):
-            return v.hex()
-        if isinstance(v, tuple):
-            return " ".join(map(str, v))
-        return str(v)
-    return ",".join(cell(v) for v in values(frame)).encode()
-
-
 class JsonlNamed:
     """JSON lines as ``decode`` writes them, each frame with its named values added as
     ``"named": [...]`` (``NamedValue.to_dict``, the map's labels cleaned)."""

@@ -11,7 +11,7 @@ import random
 import pytest
 from conftest import load_vectors
 
-from gateway.export import _table_cells, csv_cells
+from gateway.export import csv_cells
 from ifi_client.protocol import wire
 from ifi_client.protocol.layout import DEFAULT_BATTERY_SCALE
 from ifi_client.protocol.messages import Frame, json_line
@@ -50,7 +50,6 @@ def check(raw: bytes, kind: str, seq: int, t: int, scale: float) -> None:
     assert wire.json_encoder(kind, scale, True)(raw, seq, t) == json_line(frame) + b"\n"
     assert wire.csv_encoder(kind, scale)(raw, seq, t) == csv_row(frame)
     assert wire.csv_encoder(kind, scale, end=b"\r\n")(raw, seq, t) == csv_row(frame) + b"\r\n"
-    assert wire.csv_encoder(kind, scale, table=True)(raw, seq, t) == _table_cells(frame)
 
 
 @pytest.mark.parametrize("kind", KINDS)

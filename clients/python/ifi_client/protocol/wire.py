@@ -175,16 +175,12 @@ class _Json(_Form):
 
 class _Csv(_Form):
     """The flattened message (``export.flatten``): nested maps and lists as their leaves in
-    order, booleans 0/1 (``true``/``false`` in AdvantageScope's table), the tripped breakers
-    space separated, the packet in hex. No cell can hold a comma, quote or newline, so none
-    is quoted."""
-
-    def __init__(self, table: bool) -> None:
-        self.booleans = (b"false", b"true") if table else (b"0", b"1")
+    order, booleans 0/1, the tripped breakers space separated, the packet in hex. No cell can
+    hold a comma, quote or newline, so none is quoted."""
 
     def value(self, v: Any) -> bytes:
         if isinstance(v, bool):
-            return self.booleans[v]
+            return b"1" if v else b"0"
         if isinstance(v, list):
             return " ".join(map(str, v)).encode()
         if isinstance(v, dict):
@@ -359,12 +355,10 @@ def json_encoder(kind: str, battery_scale: float, newline: bool = False) -> Enco
 
 
 @lru_cache(maxsize=64)
-def csv_encoder(kind: str, battery_scale: float, table: bool = False,
-                end: bytes = b"") -> Encoder:
-    """The CSV row (frame kind first, then ``end``) of a packet of ``kind``; with ``table``,
-    the cells of AdvantageScope's table instead (no frame kind, booleans true/false)."""
-    leaves = _flat(_template(kind, battery_scale))[1 if table else 0:]
-    form = _Csv(table)
+def csv_encoder(kind: str, battery_scale: float, end: bytes = b"") -> Encoder:
+    """The CSV row (frame kind first, then ``end``) of a packet of ``kind``."""
+    leaves = _flat(_template(kind, battery_scale))
+    form = _Csv()
     pieces: list[Any] = []
     for i, leaf in enumerate(leaves):
         if i:

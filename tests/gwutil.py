@@ -37,6 +37,18 @@ def ep(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
+def zenoh_session(port: int, timestamping: bool = False) -> zenoh.Session:
+    """A plain Zenoh session in client mode to the gateway or router on ``port``: what a
+    stranger's tool (or an attacker) opens, none of the project's code in between."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if timestamping:
+        conf.insert_json5("timestamping/enabled", "true")
+    return zenoh.open(conf)
+
+
 def wait_for(cond: Callable[[], Any], timeout: float = 10.0, what: str = "condition") -> Any:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

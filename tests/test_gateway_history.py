@@ -9,7 +9,15 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from gwutil import Collector, client, ep, free_port, serve_args, start_gateway, wait_for
+from gwutil import (
+    Collector,
+    client,
+    free_port,
+    serve_args,
+    start_gateway,
+    wait_for,
+    zenoh_session,
+)
 
 from ifi_client.protocol.messages import RawPacket, StatusFrame
 
@@ -69,12 +77,7 @@ def test_a_pinned_client_takes_no_history_from_another_session(procs, tmp_path) 
     real = honest.history("status", 1234, since=600)
     assert real
     forged_payload = threading.Event()
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("timestamping/enabled", "true")
-    forger = zenoh.open(c)
+    forger = zenoh_session(port, timestamping=True)
     payload = real[0].to_msgpack()  # a valid message: only its session gives it away
 
     def answer(query: zenoh.Query) -> None:
@@ -102,20 +105,12 @@ def test_a_pinned_client_takes_no_history_from_another_session(procs, tmp_path) 
         forger.close()
 
 
-def _raw_session(port: int) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(c)
-
-
 def test_a_laptop_asking_for_the_whole_store_again_and_again_is_refused_in_words(
         procs, tmp_path) -> None:
     # 2 s of history keep the replay's last 150 packets: 300 replies a whole answer, a
     # budget of 600 at once and 20 a second after.
     port, c = _replaying(procs, tmp_path, "--history-seconds", "2")
-    s = _raw_session(port)
+    s = zenoh_session(port)
     try:
         answers = []
         for _ in range(3):  # back to back: the budget earns back a few replies meanwhile

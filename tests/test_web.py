@@ -19,15 +19,23 @@ import msgpack
 import pytest
 import zenoh
 from conftest import ROOT, load_vectors
-from gwutil import ENV, Collector, GatewayProc, client, ep, free_port, router_config, wait_for
+from gwutil import (
+    ENV,
+    Collector,
+    GatewayProc,
+    client,
+    ep,
+    free_port,
+    router_config,
+    wait_for,
+    zenoh_session,
+)
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 
 from ifi_client.protocol.messages import LegacyFrame, StatusFrame
 from ifi_client.simulator import Simulator
-
-pytestmark = pytest.mark.e2e
 
 pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
@@ -367,11 +375,7 @@ def test_screenshot_waits_for_the_alarm_it_promises(tmp_path) -> None:
 # -- hostile messages and hostile connections --------------------------------------------------
 
 def attacker_session(port: int) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+    return zenoh_session(port)
 
 
 def health_map(name: str, **changes: object) -> dict:

@@ -221,14 +221,12 @@ class Locked(Mode):
                 break
             if (buf[q + CTRL_B_OFFSET] != team_lo or buf[q + CTRL_A_OFFSET] & 0x0F != team_hi
                     or buf[q + CTRL_C_OFFSET] & 0x3F != channel):
+                reason = "team" if self._team_at(q) != team else "channel"
+            elif ff and not counts_on(buf, q):
+                reason = "packet number"  # FF bytes forge the FF phase's team, not its count
+            if reason:
                 # The marker is where it was due, so the waiting packet is whole: the damage
                 # is in the next one.
-                reason = "team" if self._team_at(q) != team else "channel"
-                if self._pending is not None:
-                    self._settle(False, events)
-                break
-            if ff and not counts_on(buf, q):
-                reason = "packet number"  # FF bytes forge the FF phase's team, not its count
                 if self._pending is not None:
                     self._settle(False, events)
                 break

@@ -500,6 +500,4 @@ class Phase(Buffer):
                     lo_pn = buf[q + PACKET_NUMBER_OFFSET]
                     span -= step
                 self._accept(q, events, self._time_at(q + PACKET_SIZE))
-                q = buf.find(SYNC, q + 1, limit)
-            else:
-                q = buf.find(SYNC, q + 1, limit)
+            q = buf.find(SYNC, q + 1, limit)  # at every byte, after a kept packet too

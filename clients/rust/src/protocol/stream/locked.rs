@@ -158,29 +158,22 @@ impl Locked {
             if q + header > n {
                 break;
             }
-            let team_ok = team_of(&b.buf, q) == team;
-            if !team_ok || b.buf[q + CTRL_C_OFFSET] & 0x3F != phase.channel {
-                // The marker is where it was due: the waiting packet is whole.
-                reason = Some(if team_ok {
-                    SyncLossReason::Channel
-                } else {
-                    SyncLossReason::Team
-                });
-                if self.pending.is_some() {
-                    self.settle(b, det, false, events);
-                }
-                break;
-            }
-            if ff && !counts_on(&b.buf, q) {
-                // FF bytes forge the FF phase's team, not its count: the waiting one is whole.
-                reason = Some(SyncLossReason::PacketNumber);
-                if self.pending.is_some() {
-                    self.settle(b, det, false, events);
-                }
-                break;
-            }
+            reason = if team_of(&b.buf, q) != team {
+                Some(SyncLossReason::Team)
+            } else if b.buf[q + CTRL_C_OFFSET] & 0x3F != phase.channel {
+                Some(SyncLossReason::Channel)
+            } else if ff && !counts_on(&b.buf, q) {
+                // FF bytes forge the FF phase's team, not its count.
+                Some(SyncLossReason::PacketNumber)
+            } else {
+                None
+            };
+            // The marker is where it was due: the waiting packet is whole, whatever follows.
             if self.pending.is_some() {
                 self.settle(b, det, false, events);
+            }
+            if reason.is_some() {
+                break;
             }
             if q + P > n {
                 break;

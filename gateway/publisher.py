@@ -354,11 +354,9 @@ class Publisher:
             probe.undeclare()
         return matched.is_set()
 
-    def _refuse(self, query: zenoh.Query, n: int) -> None:
+    def _refuse(self, query: zenoh.Query, n: int, budget: ReplyBudget) -> None:
         """A time-range query over the reply budget: an error reply that says so, counted
         in health and logged at most once every 10 s (the asker's words are not)."""
-        budget = self._budget
-        assert budget is not None
         self.history_refused += 1
         self._refused_log.log(logging.WARNING, "history: refused a time-range query for %d "
                               "replies (the budget: %.0f a second after %d at once; %d refused "
@@ -371,7 +369,8 @@ class Publisher:
         """Latest values, or with ``_time`` in the selector, the history in that range."""
         try:
             time_param = query.parameters.get("_time")
-            if time_param is not None and self.history is not None:
+            budget = self._budget  # there is one exactly when there is a history
+            if time_param is not None and self.history is not None and budget is not None:
                 try:
                     when = parse_time_range(time_param, time.time_ns())
                 except TimeRangeError as e:
@@ -379,9 +378,8 @@ class Publisher:
                     return
                 answer = list(self.history.between(when, query.key_expr.intersects,
                                                    self.prefix))
-                assert self._budget is not None
-                if not self._budget.take(len(answer), time.monotonic()):
-                    self._refuse(query, len(answer))
+                if not budget.take(len(answer), time.monotonic()):
+                    self._refuse(query, len(answer), budget)
                     return
                 for key, payload in answer:
                     query.reply(key, payload, encoding=MSGPACK_ENCODING)

@@ -310,12 +310,10 @@ class Hub:
         if (self._ask_history is None or team in self._trend_asked
                 or self.history_pending >= MAX_HISTORY_PENDING):
             return
-        if (team, "status") in self._asked:  # the series' answer fills the trend too
-            self._trend_asked.add(team)
-            return
         self._trend_asked.add(team)
-        self.history_pending += 1
-        self._ask_history(team, "status")
+        if (team, "status") not in self._asked:  # else the series' answer fills it too
+            self.history_pending += 1
+            self._ask_history(team, "status")
 
     def want_series(self, team: int) -> dict[str, Series]:
         """The team's series, kept from now on (the least lately wanted make room)."""

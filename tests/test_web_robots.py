@@ -39,10 +39,6 @@ def status(team: int, at: float, **changes: Any) -> StatusFrame:
     return dataclasses.replace(STATUS, team=team, rx_time_ns=int(at * 1e9), **changes)
 
 
-
-
-
-
 # -- the robots table ----------------------------------------------------------------------
 
 def test_cards_are_live_first_then_stale_each_by_team() -> None:

@@ -209,8 +209,7 @@ def test_cli_refuses_a_bad_map_in_one_line(tmp_path: Path, command: list[str]) -
 def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path: Path) -> None:
     import threading
 
-    import zenoh
-    from gwutil import GatewayProc, client, free_port, serve_args, wait_for
+    from gwutil import GatewayProc, client, free_port, serve_args, wait_for, zenoh_session
 
     from ifi_client.protocol.messages import Frame
 
@@ -239,15 +238,14 @@ def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path:
                                       None), what="a frame")
             assert c.named(f) == load_map(str(robot)).named(f) and c.named(f)
             # Someone else publishes garbage on the map key: refused, counted, nothing changes.
-            conf = zenoh.Config()
-            conf.insert_json5("mode", '"client"')
-            conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-            conf.insert_json5("scouting/multicast/enabled", "false")
-            with zenoh.open(conf) as evil:
+            with zenoh_session(port) as evil:
                 key = keys.map_key("ifi", 1234)
+                # A session just opened drops its puts until it has heard who subscribes.
+                pub = evil.declare_publisher(key)
+                wait_for(lambda: pub.matching_status.matching, what="a subscriber, heard")
                 for payload in (b"\xc1", msgpack.packb({"pwm1": {"name": "bad name"}}),
                                 b"\x00" * (MAX_MAP_BYTES + 10)):
-                    evil.put(key, payload)
+                    pub.put(payload)
                 wait_for(lambda: maps.errors >= 3, what="three refused maps")
             assert "entry pwm1" in maps.last_error or "more than" in maps.last_error
             assert c.map_for(1234) == load_map(str(robot))

@@ -49,14 +49,18 @@ def zenoh_session(port: int, timestamping: bool = False) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def wait_for(cond: Callable[[], Any], timeout: float = 10.0, what: str = "condition") -> Any:
+def wait_for(cond: Callable[[], Any], timeout: float = 10.0,
+             what: str | Callable[[], str] = "condition") -> Any:
+    """``cond()`` once it is true; ``what`` (or what it returns, said at the time out) names
+    the wait."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = cond()
         if value:
             return value
         time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    said = what() if callable(what) else what
+    raise AssertionError(f"timed out after {timeout} s waiting for {said}")
 
 
 def wait_matching(session: zenoh.Session, key: str, timeout: float = 10.0) -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
+import zenoh
 from conftest import SCHEMAS, VECTORS
 from jsonschema import Draft202012Validator
 
@@ -240,13 +241,18 @@ def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path:
             # Someone else publishes garbage on the map key: refused, counted, nothing changes.
             with zenoh_session(port) as evil:
                 key = keys.map_key("ifi", 1234)
-                # A session just opened drops its puts until it has heard who subscribes.
-                pub = evil.declare_publisher(key)
+                # A session just opened drops its puts until it has heard who subscribes, and
+                # Zenoh's default congestion control may drop the oversized (fragmented) one on
+                # a loaded machine: the attacker blocks, so all three arrive to be refused. An
+                # advanced subscriber holds live samples while a history query of its own is
+                # unanswered, up to Zenoh's 10 s query timeout: hence the longer wait.
+                pub = evil.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 wait_for(lambda: pub.matching_status.matching, what="a subscriber, heard")
                 for payload in (b"\xc1", msgpack.packb({"pwm1": {"name": "bad name"}}),
                                 b"\x00" * (MAX_MAP_BYTES + 10)):
                     pub.put(payload)
-                wait_for(lambda: maps.errors >= 3, what="three refused maps")
+                wait_for(lambda: maps.errors >= 3, timeout=30,
+                         what=lambda: f"three refused maps, not {maps.errors}: {maps.last_error!r}")
             assert "entry pwm1" in maps.last_error or "more than" in maps.last_error
             assert c.map_for(1234) == load_map(str(robot))
             assert frames.errors == 0, frames.last_error  # "*" never mistakes the map for a frame

@@ -19,7 +19,7 @@ import pytest
 import zenoh
 import zenoh.ext
 from conftest import VECTORS
-from gwutil import Collector, GatewayProc, client, ep, serve_args, wait_for
+from gwutil import Collector, GatewayProc, client, serve_args, wait_for, zenoh_session
 
 from ifi_client.client.client import (
     CONFLICT_WINDOW_S,
@@ -135,12 +135,7 @@ def mapped_gateway(tmp_path: Path, router: int) -> Iterator[GatewayProc]:
 
 
 def attacker(port: int) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", json.dumps([ep(port)]))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("timestamping/enabled", "true")
-    return zenoh.open(c)
+    return zenoh_session(port, timestamping=True)
 
 
 def cache_map(evil: zenoh.Session, team: int, team_map: TeamMap) -> Any:

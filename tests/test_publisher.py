@@ -7,7 +7,7 @@ import threading
 
 import pytest
 import zenoh
-from gwutil import ep, free_port, wait_for, wait_matching
+from gwutil import ep, free_port, wait_for, wait_matching, zenoh_session
 
 from gateway.publisher import LIVE_PRIORITY, OTHER_PRIORITY, Publisher, priority_of
 from ifi_client.client.session import SessionOptions
@@ -16,11 +16,7 @@ pytestmark = pytest.mark.e2e  # real processes or Zenoh sessions
 
 
 def _listener(port: int, got: list) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    s = zenoh.open(c)
+    s = zenoh_session(port)
     s.declare_subscriber("t/**", lambda x: got.append((str(x.key_expr), x.payload.to_bytes())))
     return s
 

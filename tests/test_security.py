@@ -31,6 +31,7 @@ from gwutil import (
     free_port,
     serve_args,
     wait_for,
+    zenoh_session,
 )
 
 from ifi_client.client import ConnectError
@@ -139,13 +140,7 @@ def speak_for_the_gateway(evil: zenoh.Session, fake: StatusFrame) -> tuple[Any, 
 
 def attacker(port: int, timestamping: bool = True) -> zenoh.Session:
     """Another laptop on the pit network: a plain session on the same router."""
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", json.dumps([ep(port)]))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    if timestamping:
-        c.insert_json5("timestamping/enabled", "true")
-    return zenoh.open(c)
+    return zenoh_session(port, timestamping)
 
 
 def frames_of(c: Collector) -> list[Frame]:

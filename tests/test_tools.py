@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import ROOT, load_vectors
-from gwutil import ENV, GatewayProc, ep, free_port, router_config, wait_for
+from gwutil import ENV, GatewayProc, ep, free_port, router_config, wait_for, zenoh_session
 
 from ifi_client.protocol.messages import Health
 from ifi_client.protocol.validate import decode_message
@@ -335,11 +335,7 @@ def test_ifi_watch_strips_terminal_escapes_from_network_strings(tmp_path: Path) 
     watch = Proc(TOOLS["ifi-watch"] + ["--mode", "client", "--connect", ep(port),
                                        "--no-multicast"])
     try:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        with zenoh.open(conf) as attacker:
+        with zenoh_session(port) as attacker:
             evil = "evil\x1b]0;pwned\x07\x1b[2J\x1b[31mred\x07"
             payload = _health_with_name(evil)
             deadline = time.monotonic() + 30

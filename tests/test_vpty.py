@@ -23,6 +23,7 @@ from gwutil import (
     router_config,
     wait_for,
     wait_matching,
+    zenoh_session,
 )
 
 from ifi_client.protocol.messages import Frame, RawPacket
@@ -190,12 +191,7 @@ def test_exit_line_counts_delivered_and_stale_apart() -> None:
 
 
 def _attacker(port: int) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{ep(port)}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("timestamping/enabled", "true")
-    return zenoh.open(conf)
+    return zenoh_session(port, timestamping=True)
 
 
 def _raw(team: int, frame: str, raw: bytes, seq: int = 0) -> bytes:

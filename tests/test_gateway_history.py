@@ -19,6 +19,7 @@ from gwutil import (
     zenoh_session,
 )
 
+from ifi_client.client import HistoryRefused
 from ifi_client.protocol.messages import RawPacket, StatusFrame
 
 pytestmark = pytest.mark.e2e
@@ -123,6 +124,10 @@ def test_a_laptop_asking_for_the_whole_store_again_and_again_is_refused_in_words
         assert ok == [] and len(errors) == 1
         assert errors[0].startswith("busy: history answers at most 20 replies a second after "
                                     "600 at once, and this query asks for 300")
+        # The client says so, rather than handing back an empty history.
+        with pytest.raises(HistoryRefused, match=r"^the gateway refused the history query for "
+                           r"ifi/1234/raw: busy: history answers at most 20 replies"):
+            c.history("raw", 1234, since=600)
         # The budget earns back (20 a second: the last 38 status frames in about 2 s), the
         # latest values are not budgeted, and health counts the refusals.
         status = wait_for(lambda: [r.ok.payload.to_bytes() for r in

@@ -35,7 +35,15 @@ from gwutil import (
 )
 
 from ifi_client.client import ConnectError
-from ifi_client.client.client import CONFLICT_WINDOW_S, PIN_SILENT_S, Client, Sources
+from ifi_client.client.client import (
+    CONFLICT_WINDOW_S,
+    MAX_REFUSAL_TEXT,
+    PIN_SILENT_S,
+    Client,
+    Sources,
+    refusal_text,
+    standing_refusal,
+)
 from ifi_client.protocol.messages import MSGPACK_ENCODING, Frame, Health, StatusFrame
 from ifi_client.protocol.packet import decode_packet
 from ifi_client.protocol.validate import check_frame, decode_message
@@ -111,6 +119,21 @@ def test_consistent_forgery_passes_the_checks() -> None:
     f = forged_status()
     assert check_frame(f) is f
     assert decode_message(f.to_msgpack(), "status", 1234) == f
+
+
+def test_a_history_refusal_counts_from_the_speaker_or_when_nobody_answered() -> None:
+    gw, other = "a" * 32, "b" * 32
+    assert standing_refusal(gw, True, {gw: "busy"}) == "busy"  # whatever others answered
+    assert standing_refusal(gw, True, {other: "busy"}) is None  # not the gateway's word
+    assert standing_refusal(gw, False, {other: "busy"}) == "busy"  # nothing else came
+    assert standing_refusal(None, True, {other: "busy"}) is None
+    assert standing_refusal(None, False, {}) is None
+
+
+def test_a_refusal_reaches_the_user_short_and_without_terminal_controls() -> None:
+    text = refusal_text("busy\x1b]0;pwned\x07\u202e\n".encode() + b"\xff" + b"x" * 5000)
+    assert text.startswith("busy?]0;pwned???") and "\ufffd" in text
+    assert len(text) == MAX_REFUSAL_TEXT and text.isprintable()
 
 
 # -- attacks on a live gateway ----------------------------------------------------------------

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
         ControlRefused,
         ControlReply,
         GatewayNotFound,
+        HistoryRefused,
         SessionConfigError,
         Subscription,
     )
@@ -85,6 +86,7 @@ _HOMES = {
     "ControlRefused": "ifi_client.client",
     "ControlReply": "ifi_client.client",
     "GatewayNotFound": "ifi_client.client",
+    "HistoryRefused": "ifi_client.client",
     "SessionConfigError": "ifi_client.client",
 }
 
@@ -119,6 +121,7 @@ __all__ = [
     "Frame",
     "GatewayNotFound",
     "Health",
+    "HistoryRefused",
     "IfiError",
     "JoystickPort",
     "KeyExprError",

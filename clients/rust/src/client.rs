@@ -27,7 +27,7 @@
 //! A program without an async runtime opens with [`Client::open_blocking`], declares with
 //! [`SubscriptionBuilder::wait`] and receives with [`Subscription::blocking_recv`].
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::fmt;
 use std::future::{Future, IntoFuture};
 use std::marker::PhantomData;
@@ -78,6 +78,15 @@ pub enum Error {
     },
     /// A key that cannot be built (a team above 4095, a prefix with a wildcard).
     Key(KeyError),
+    /// The gateway answered a history query with an error reply (its reply budget spent,
+    /// say) and nothing came from any session: its reason, at most 300 characters, none a
+    /// terminal would act on.
+    Refused {
+        /// The key asked for.
+        key: String,
+        /// What the gateway said.
+        reason: String,
+    },
 }
 
 impl fmt::Display for Error {
@@ -86,6 +95,12 @@ impl fmt::Display for Error {
             Error::Config { source } => write!(f, "bad session options: {source}"),
             Error::Zenoh { op, source } => write!(f, "zenoh {op}: {source}"),
             Error::Key(e) => write!(f, "{e}"),
+            Error::Refused { key, reason } => {
+                write!(
+                    f,
+                    "the gateway refused the history query for {key}: {reason}"
+                )
+            }
         }
     }
 }
@@ -95,6 +110,7 @@ impl std::error::Error for Error {
         match self {
             Error::Config { source } | Error::Zenoh { source, .. } => Some(&**source),
             Error::Key(e) => Some(e),
+            Error::Refused { .. } => None,
         }
     }
 }
@@ -889,6 +905,33 @@ fn sample_session(sample: &Sample) -> Option<String> {
 }
 
 /// Whether a sample or reply from session `id` gets through the pin (always, unpinned).
+/// The most of an error reply's text kept for a user.
+const MAX_REFUSAL_TEXT: usize = 300;
+
+/// An error reply's text from the network: at most [`MAX_REFUSAL_TEXT`] characters, control
+/// and format characters (which a terminal or a page would act on) replaced by `?`.
+fn refusal_text(payload: &[u8]) -> String {
+    let head = &payload[..payload.len().min(4 * MAX_REFUSAL_TEXT)];
+    String::from_utf8_lossy(head)
+        .chars()
+        .take(MAX_REFUSAL_TEXT)
+        .map(|c| {
+            if c.is_control() || is_format(c) {
+                '?'
+            } else {
+                c
+            }
+        })
+        .collect()
+}
+
+/// Unicode's format characters that reorder or hide text (bidi controls, zero-width ones),
+/// and the line and paragraph separators.
+fn is_format(c: char) -> bool {
+    matches!(c, '\u{00AD}' | '\u{061C}' | '\u{180E}' | '\u{200B}'..='\u{200F}'
+        | '\u{2028}'..='\u{202E}' | '\u{2060}'..='\u{206F}' | '\u{FEFF}' | '\u{FFF9}'..='\u{FFFB}')
+}
+
 fn pinned_accept(pin: &Option<Arc<Pin>>, id: Option<String>) -> bool {
     pin.as_ref().is_none_or(|p| p.accept(id))
 }
@@ -1099,6 +1142,12 @@ impl Client {
     /// a query with Zenoh's time range (`<key>?_time=[now(-since)..]`). Each reply is checked
     /// as [`latest`](Self::latest) checks its own (the key, every rule, the pin); the frames are
     /// sorted by `(rx_time_ns, seq)`. Empty if no gateway answered or none keeps history.
+    ///
+    /// One gateway's frames, as Python's `history`: pinned, the pinned gateway's; unpinned,
+    /// the session the team's newest frame comes from, or else the one that answered most
+    /// (more than one session answering is counted in [`conflicts`](Self::conflicts)).
+    /// [`Error::Refused`] when that session answered with an error reply (a gateway whose
+    /// reply budget is spent says why), or when no session answered but one refused.
     pub async fn history(
         &self,
         kind: FrameKind,
@@ -1107,13 +1156,45 @@ impl Client {
     ) -> Result<Vec<Frame>, Error> {
         let key = keys::frame_key(&self.prefix, kind.as_str(), Some(team))?;
         let selector = time_selector(&key, since);
-        let replies = self
-            .query_for(&selector, Kind::Frame(kind), HISTORY_TIMEOUT)
+        let (replies, refusals) = self
+            .replies_and_refusals(&selector, HISTORY_TIMEOUT)
             .await?;
-        let mut frames: Vec<Frame> = replies
-            .into_iter()
-            .filter_map(|m| Frame::try_from(m).ok())
-            .collect();
+        let mut by_session: BTreeMap<Option<String>, Vec<Frame>> = BTreeMap::new();
+        for (session, key, payload) in replies {
+            let msg = self.checked(&key, &payload, Kind::Frame(kind));
+            if let Some(frame) = msg.and_then(|m| Frame::try_from(m).ok()) {
+                by_session.entry(session).or_default().push(frame);
+            }
+        }
+        let speaker = match self.pin {
+            Some(_) => None,
+            None => self.speaker(team).await?,
+        };
+        // The speaker's refusal stands whatever others answered; another's only when no
+        // session answered at all (as Python's standing_refusal).
+        let refused = refusals
+            .iter()
+            .find(|(s, _)| speaker.as_ref() == Some(s))
+            .or_else(|| refusals.first().filter(|_| by_session.is_empty()));
+        if let Some((_, reason)) = refused {
+            return Err(Error::Refused {
+                key,
+                reason: reason.clone(),
+            });
+        }
+        if self.pin.is_none() && by_session.len() > 1 {
+            self.conflicts.fetch_add(1, Ordering::Relaxed);
+        }
+        let chosen = match speaker.map(Some) {
+            Some(s) if by_session.contains_key(&s) => Some(s),
+            _ => by_session
+                .iter()
+                .max_by_key(|(_, frames)| frames.len())
+                .map(|(s, _)| s.clone()),
+        };
+        let mut frames = chosen
+            .and_then(|s| by_session.remove(&s))
+            .unwrap_or_default();
         frames.sort_by_key(|f| (f.rx_time_ns(), f.seq()));
         Ok(frames)
     }
@@ -1220,20 +1301,24 @@ impl Client {
         kind: Kind,
         timeout: Duration,
     ) -> Result<Vec<Message>, Error> {
-        let mut out = Vec::new();
-        for (_, key, payload) in self.replies(selector, timeout).await? {
-            let msg = match keys::parse_key(&self.prefix, &key) {
-                Some(ParsedKey::Gateway { name, health: true }) if kind == Kind::Health => {
-                    Message::from_msgpack_for_key(&payload, kind, None, Some(&name)).ok()
-                }
-                Some(ParsedKey::Frame { team, kind: k }) if k == kind => {
-                    Message::from_msgpack_for_key(&payload, kind, Some(team), None).ok()
-                }
-                _ => None,
-            };
-            out.extend(msg);
+        let replies = self.replies(selector, timeout).await?;
+        Ok(replies
+            .into_iter()
+            .filter_map(|(_, key, payload)| self.checked(&key, &payload, kind))
+            .collect())
+    }
+
+    /// A reply's payload if it is a valid message of `kind` under the key it came under.
+    fn checked(&self, key: &str, payload: &[u8], kind: Kind) -> Option<Message> {
+        match keys::parse_key(&self.prefix, key) {
+            Some(ParsedKey::Gateway { name, health: true }) if kind == Kind::Health => {
+                Message::from_msgpack_for_key(payload, kind, None, Some(&name)).ok()
+            }
+            Some(ParsedKey::Frame { team, kind: k }) if k == kind => {
+                Message::from_msgpack_for_key(payload, kind, Some(team), None).ok()
+            }
+            _ => None,
         }
-        Ok(out)
     }
 
     /// Every reply that got through the pin: the replier's session, the key and the payload.
@@ -1244,6 +1329,23 @@ impl Client {
         selector: &str,
         timeout: Duration,
     ) -> Result<Vec<(Option<String>, String, Vec<u8>)>, Error> {
+        Ok(self.replies_and_refusals(selector, timeout).await?.0)
+    }
+
+    /// [`replies`](Self::replies), and each error reply from another session that got
+    /// through the pin, with its session (Zenoh's own time-out answer is this session's).
+    #[allow(clippy::type_complexity)]
+    async fn replies_and_refusals(
+        &self,
+        selector: &str,
+        timeout: Duration,
+    ) -> Result<
+        (
+            Vec<(Option<String>, String, Vec<u8>)>,
+            Vec<(String, String)>,
+        ),
+        Error,
+    > {
         let replies = self
             .session
             .get(selector)
@@ -1251,17 +1353,27 @@ impl Client {
             .timeout(timeout)
             .await
             .map_err(zerr("get"))?;
-        let mut out = Vec::new();
+        let own = self.session.zid().to_string();
+        let (mut out, mut refusals) = (Vec::new(), Vec::new());
         while let Ok(reply) = replies.recv_async().await {
             let replier = reply.replier_id().map(|id| id.zid().to_string());
-            let Ok(sample) = reply.result() else { continue };
             if !pinned_accept(&self.pin, replier.clone()) {
                 continue;
             }
-            let key = sample.key_expr().as_str().to_string();
-            out.push((replier, key, sample.payload().to_bytes().into_owned()));
+            match reply.result() {
+                Ok(sample) => {
+                    let key = sample.key_expr().as_str().to_string();
+                    out.push((replier, key, sample.payload().to_bytes().into_owned()));
+                }
+                Err(err) => match replier {
+                    Some(r) if r != own => {
+                        refusals.push((r, refusal_text(&err.payload().to_bytes())));
+                    }
+                    _ => {}
+                },
+            }
         }
-        Ok(out)
+        Ok((out, refusals))
     }
 
     /// Names of the gateways alive now: a liveliness token and a valid health answer under

@@ -535,9 +535,10 @@ async fn history_returns_every_valid_frame_in_range_oldest_first() {
     let mut want = kept.clone();
     want.sort_by_key(Frame::seq);
     assert_eq!(got, want, "every valid frame, oldest first");
+    // The time range, then (unpinned) the latest frames, which say whose history it is.
     assert_eq!(
         ranges.lock().unwrap().as_slice(),
-        [Some("[now(-60000ms)..]".to_string())]
+        [Some("[now(-60000ms)..]".to_string()), None]
     );
 
     // Without a range the same queryable answers the latest only, as the gateway does.
@@ -547,6 +548,85 @@ async fn history_returns_every_valid_frame_in_range_oldest_first() {
         .expect("a query");
     assert_eq!(latest, Some(kept[0].clone()));
     assert_eq!(ranges.lock().unwrap().last(), Some(&None));
+}
+
+/// Another session answers a history query with more frames of its own: unpinned, the
+/// client keeps the history of the session the team's latest frames come from, and counts
+/// the other as a conflict, where it used to mix the two.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn history_is_the_speakers_not_a_louder_sessions() {
+    need!("schemas/vectors");
+    let mut net = net().await;
+    const TEAM_F: u16 = 777;
+    let key = format!("ifi/{TEAM_F}/status");
+    let genuine = frame(FrameKind::Status, TEAM_F, 1);
+    // The stand-in gateway answers every query on the key, with or without a range.
+    net.publish(key.clone(), genuine.to_msgpack()).await;
+    let forger = session("client", net.port, true).await;
+    let forged: Vec<Vec<u8>> = (10..13)
+        .map(|seq| frame(FrameKind::Status, TEAM_F, seq).to_msgpack())
+        .collect();
+    let answer_key = key.clone();
+    let _louder = forger
+        .declare_queryable(&key)
+        .callback(move |query| {
+            if query.parameters().get("_time").is_some() {
+                for payload in &forged {
+                    let _ = query.reply(&answer_key, payload.clone()).wait();
+                }
+            }
+        })
+        .await
+        .expect("a queryable");
+    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+    let got = client
+        .history(FrameKind::Status, TEAM_F, Duration::from_secs(60))
+        .await
+        .expect("a query");
+    assert_eq!(got, vec![genuine], "the speaker's history alone");
+    assert_eq!(client.conflicts(), 1);
+}
+
+/// A gateway whose reply budget is spent answers a history query with an error reply: the
+/// client says so (the reason cut short and without terminal controls), not an empty history.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_history_query_is_an_error_with_the_gateways_reason() {
+    need!("schemas/vectors");
+    let net = net().await;
+    const BUSY: u16 = 654;
+    let reason = format!(
+        "busy: retry later\x1b]0;pwned\x07\u{202e}{}",
+        "x".repeat(500)
+    );
+    let _history = net
+        .gateway
+        .declare_queryable(format!("ifi/{BUSY}/status"))
+        .callback(move |query| {
+            let _ = query.reply_err(reason.clone()).wait();
+        })
+        .await
+        .expect("a queryable");
+    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+    let err = client
+        .history(FrameKind::Status, BUSY, Duration::from_secs(60))
+        .await
+        .expect_err("a refusal");
+    let Error::Refused { key, reason } = &err else {
+        panic!("not a refusal: {err}");
+    };
+    assert_eq!(key, &format!("ifi/{BUSY}/status"));
+    assert!(
+        reason.starts_with("busy: retry later?]0;pwned??x"),
+        "{reason}"
+    );
+    assert_eq!(reason.chars().count(), 300);
+    assert!(err.to_string().starts_with(&format!(
+        "the gateway refused the history query for ifi/{BUSY}/status: busy"
+    )));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

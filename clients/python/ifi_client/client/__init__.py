@@ -8,6 +8,7 @@ from ifi_client.client.client import (
     ControlRefused,
     ControlReply,
     GatewayNotFound,
+    HistoryRefused,
     Sources,
     Subscription,
 )
@@ -15,5 +16,5 @@ from ifi_client.client.session import ConnectError, SessionConfigError, SessionO
 from ifi_client.errors import IfiError
 
 __all__ = ["Client", "ConnectError", "ControlError", "ControlRefused", "ControlReply",
-           "GatewayNotFound", "IfiError", "SessionConfigError", "SessionOptions", "Sources",
-           "Subscription"]
+           "GatewayNotFound", "HistoryRefused", "IfiError", "SessionConfigError",
+           "SessionOptions", "Sources", "Subscription"]

@@ -74,6 +74,33 @@ CONTROL_COMMANDS = ("pause", "resume", "step", "seek", "seek_packet", "speed")
 MAX_CONTROL_REPLY = 4096  # a gateway's answer is ~200 bytes
 
 
+class HistoryRefused(IfiError):
+    """The gateway answered a history query with an error reply (its reply budget spent,
+    say) and no history: ``str()`` is its reason, made safe to show."""
+
+
+MAX_REFUSAL_TEXT = 300
+
+
+def refusal_text(payload: bytes) -> str:
+    """An error reply's text from the network: at most ``MAX_REFUSAL_TEXT`` characters, none
+    a terminal or a page would act on (control, format or separator characters)."""
+    text = payload[:4 * MAX_REFUSAL_TEXT].decode("utf-8", "replace")[:MAX_REFUSAL_TEXT]
+    return "".join(c if c.isprintable() else "?" for c in text)
+
+
+def standing_refusal(speaker: str | None, answered: bool,
+                     refusals: dict[str, str]) -> str | None:
+    """The refusal a history query ends in, if any: the speaker's (whatever others sent),
+    or, with no history from anyone, the first refusal heard. A refusal from another
+    session is not the gateway's word while some session answered."""
+    if speaker is not None and speaker in refusals:
+        return refusals[speaker]
+    if not answered and refusals:
+        return next(iter(refusals.values()))
+    return None
+
+
 class ControlError(IfiError):
     """A replay command that did not go through; the text is one line for a user."""
 
@@ -566,16 +593,24 @@ class Client:
             return msg
         return None
 
-    def _frame_replies(self, selector: str, key: str, frame: str,
-                       timeout: float) -> Iterator[tuple[Message, str | None]]:
+    def _frame_replies(self, selector: str, key: str, frame: str, timeout: float,
+                       refusals: dict[str, str] | None = None
+                       ) -> Iterator[tuple[Message, str | None]]:
         """The replies to ``selector`` that pass the checks, each with the session it came
         from: under a key of ``frame``'s kind, from a session the pin accepts, a valid
-        message (the rest are skipped)."""
+        message (the rest are skipped). Error replies from sessions the pin accepts go in
+        ``refusals`` (the last one a session sent), when given; Zenoh's own time-out answer
+        is this session's, not one."""
         sources = self.sources
+        own = str(self.session.zid()) if refusals is not None else None
         with _zenoh_errors(f"cannot query {key}"):
             for reply in self.session.get(selector, timeout=timeout,
                                           consolidation=_ALL_REPLIES):
                 if reply.ok is None:
+                    session = reply_session(reply)
+                    if (refusals is not None and session not in (None, own)
+                            and reply.err is not None and sources.accept(session)):
+                        refusals[session] = refusal_text(reply.err.payload.to_bytes())
                     continue
                 parsed = keys.parse_key(self.prefix, str(reply.ok.key_expr))
                 if not isinstance(parsed, FrameKey) or parsed.kind != frame:
@@ -598,7 +633,11 @@ class Client:
         one; those that fail are skipped. One gateway's history is returned: pinned, the
         pinned gateway's; unpinned, the session the team's frames come from (``speaker``),
         or before any frame, the session that answered most (the others counted as a
-        conflict). Sorted by receive time, then sequence number."""
+        conflict). Sorted by receive time, then sequence number.
+
+        Raises ``HistoryRefused`` when the gateway refused the query (an error reply, as a
+        gateway whose reply budget is spent sends): from the session that speaks for the
+        team, or, with no history from any session, from one the pin accepts."""
         if frame not in KINDS:
             raise keys.KeyExprError(f"frame must be one of {', '.join(KINDS)}, not {frame!r}")
         for what, value in (("since", since), ("until", until)):
@@ -612,12 +651,16 @@ class Client:
         selector = f"{key}?_time=[now(-{since:.3f}s)..{end}]"
         sources = self.sources
         by_session: dict[str | None, list[Message]] = {}
-        for msg, session in self._frame_replies(selector, key, frame, timeout):
+        refusals: dict[str, str] = {}
+        for msg, session in self._frame_replies(selector, key, frame, timeout, refusals):
             if msg.team == team:  # type: ignore[union-attr]
                 by_session.setdefault(session, []).append(msg)
+        chosen = sources.speaker(team)
+        refused = standing_refusal(chosen, bool(by_session), refusals)
+        if refused is not None:
+            raise HistoryRefused(f"the gateway refused the history query for {key}: {refused}")
         if not by_session:
             return []
-        chosen = sources.speaker(team)
         if chosen not in by_session:
             chosen = max(by_session, key=lambda s: len(by_session[s]))
         if len(by_session) > 1 and sources.pin is None:

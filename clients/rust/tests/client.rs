@@ -489,6 +489,15 @@ async fn caches_of_other_teams_maps_do_not_crowd_out_the_gateways() {
     drop(caches);
 }
 
+/// A new unpinned client, and its history of `kind` for `team` over the last minute.
+async fn history_of(net: &Net, kind: FrameKind, team: u16) -> (Client, Result<Vec<Frame>, Error>) {
+    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
+        .await
+        .expect("a client");
+    let got = client.history(kind, team, Duration::from_secs(60)).await;
+    (client, got)
+}
+
 /// A stand-in for the gateway's history: a queryable that answers a query with a `_time`
 /// range with every frame it keeps (out of order, with another team's frame and a payload
 /// that is no frame among them), and one without with the latest only.
@@ -524,14 +533,8 @@ async fn history_returns_every_valid_frame_in_range_oldest_first() {
         })
         .await
         .expect("a queryable");
-    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
-        .await
-        .expect("a client");
-
-    let got = client
-        .history(FrameKind::Legacy, OTHER, Duration::from_secs(60))
-        .await
-        .expect("a query");
+    let (client, got) = history_of(&net, FrameKind::Legacy, OTHER).await;
+    let got = got.expect("a query");
     let mut want = kept.clone();
     want.sort_by_key(Frame::seq);
     assert_eq!(got, want, "every valid frame, oldest first");
@@ -578,13 +581,8 @@ async fn history_is_the_speakers_not_a_louder_sessions() {
         })
         .await
         .expect("a queryable");
-    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
-        .await
-        .expect("a client");
-    let got = client
-        .history(FrameKind::Status, TEAM_F, Duration::from_secs(60))
-        .await
-        .expect("a query");
+    let (client, got) = history_of(&net, FrameKind::Status, TEAM_F).await;
+    let got = got.expect("a query");
     assert_eq!(got, vec![genuine], "the speaker's history alone");
     assert_eq!(client.conflicts(), 1);
 }
@@ -608,12 +606,9 @@ async fn a_refused_history_query_is_an_error_with_the_gateways_reason() {
         })
         .await
         .expect("a queryable");
-    let client = Client::open(ClientOptions::client(&endpoint(net.port)))
+    let err = history_of(&net, FrameKind::Status, BUSY)
         .await
-        .expect("a client");
-    let err = client
-        .history(FrameKind::Status, BUSY, Duration::from_secs(60))
-        .await
+        .1
         .expect_err("a refusal");
     let Error::Refused { key, reason } = &err else {
         panic!("not a refusal: {err}");

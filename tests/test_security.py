@@ -186,8 +186,9 @@ def test_lies_on_the_status_key_are_dropped_and_counted(router, gateway) -> None
         lies += [bytes.fromhex(v["msgpack"]) for v in load_vectors("invalid")
                  if v["kind"] == "status"]
         lies.append(msgpack.packb({**good, "padding": b"\0" * 2**20}, use_bin_type=True))
-        for payload in lies:
-            evil.put("ifi/1234/status", payload, encoding=MSGPACK_ENCODING)
+        for payload in lies:  # blocking: Zenoh's default drop may lose the fragmented 1 MiB lie
+            evil.put("ifi/1234/status", payload, encoding=MSGPACK_ENCODING,
+                     congestion_control=zenoh.CongestionControl.BLOCK)
         # Last, a lie no check can see: the attacker's puts arrive in order, so once this one
         # is delivered every lie before it has been counted.
         last = forged_status(FORGED_SEQ + 1)

@@ -78,9 +78,9 @@ pub enum Error {
     },
     /// A key that cannot be built (a team above 4095, a prefix with a wildcard).
     Key(KeyError),
-    /// The gateway answered a history query with an error reply (its reply budget spent,
-    /// say) and nothing came from any session: its reason, at most 300 characters, none a
-    /// terminal would act on.
+    /// The gateway refused a history query with an error reply (its reply budget spent,
+    /// say; see [`Client::history`] for whose refusal counts): its reason, at most 300
+    /// characters, none a terminal would act on.
     Refused {
         /// The key asked for.
         key: String,
@@ -904,7 +904,6 @@ fn sample_session(sample: &Sample) -> Option<String> {
     sample.timestamp().map(|t| t.get_id().to_string())
 }
 
-/// Whether a sample or reply from session `id` gets through the pin (always, unpinned).
 /// The most of an error reply's text kept for a user.
 const MAX_REFUSAL_TEXT: usize = 300;
 
@@ -932,6 +931,7 @@ fn is_format(c: char) -> bool {
         | '\u{2028}'..='\u{202E}' | '\u{2060}'..='\u{206F}' | '\u{FEFF}' | '\u{FFF9}'..='\u{FFFB}')
 }
 
+/// Whether a sample or reply from session `id` gets through the pin (always, unpinned).
 fn pinned_accept(pin: &Option<Arc<Pin>>, id: Option<String>) -> bool {
     pin.as_ref().is_none_or(|p| p.accept(id))
 }

@@ -75,8 +75,9 @@ MAX_CONTROL_REPLY = 4096  # a gateway's answer is ~200 bytes
 
 
 class HistoryRefused(IfiError):
-    """The gateway answered a history query with an error reply (its reply budget spent,
-    say) and no history: ``str()`` is its reason, made safe to show."""
+    """The gateway refused a history query with an error reply (its reply budget spent, say;
+    ``Client.history`` says whose refusal counts): ``str()`` is its reason, made safe to
+    show."""
 
 
 MAX_REFUSAL_TEXT = 300

@@ -120,7 +120,8 @@ class Entry(NamedTuple):
 
 
 class History:
-    """The packets published in the last ``seconds``, at most ``seconds * MAX_RATE``."""
+    """The packets published in the last ``seconds``, at most ``seconds * MAX_RATE``, and the
+    budget its answers are sent within (``budget``, ``ReplyBudget.for_store``)."""
 
     def __init__(self, seconds: float = DEFAULT_SECONDS) -> None:
         self.seconds = seconds
@@ -128,6 +129,7 @@ class History:
         self.capacity = max(1, int(seconds * MAX_RATE))
         self._entries: deque[tuple[int, int, str, bytes, bytes]] = deque(maxlen=self.capacity)
         self._prune_lock = threading.Lock()
+        self.budget = ReplyBudget.for_store(self)
 
     def __len__(self) -> int:
         return len(self._entries)

@@ -127,7 +127,6 @@ class Publisher:
         # puts without building a key or looking a publisher up (put_packet)
         self._pairs: dict[tuple[int, str], tuple[str, str, Any, Any]] = {}
         self.history = history  # what time-range queries are answered from; None: off
-        self._budget = ReplyBudget.for_store(history) if history is not None else None
         self.history_refused = 0  # time-range queries refused by the budget
         self._refused_log = Throttle(10.0)
         self.teams_forgotten = 0
@@ -369,17 +368,16 @@ class Publisher:
         """Latest values, or with ``_time`` in the selector, the history in that range."""
         try:
             time_param = query.parameters.get("_time")
-            budget = self._budget  # there is one exactly when there is a history
-            if time_param is not None and self.history is not None and budget is not None:
+            history = self.history
+            if time_param is not None and history is not None:
                 try:
                     when = parse_time_range(time_param, time.time_ns())
                 except TimeRangeError as e:
                     query.reply_err(str(e))
                     return
-                answer = list(self.history.between(when, query.key_expr.intersects,
-                                                   self.prefix))
-                if not budget.take(len(answer), time.monotonic()):
-                    self._refuse(query, len(answer), budget)
+                answer = list(history.between(when, query.key_expr.intersects, self.prefix))
+                if not history.budget.take(len(answer), time.monotonic()):
+                    self._refuse(query, len(answer), history.budget)
                     return
                 for key, payload in answer:
                     query.reply(key, payload, encoding=MSGPACK_ENCODING)

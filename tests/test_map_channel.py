@@ -134,10 +134,6 @@ def mapped_gateway(tmp_path: Path, router: int) -> Iterator[GatewayProc]:
         gw.stop()
 
 
-def attacker(port: int) -> zenoh.Session:
-    return zenoh_session(port, timestamping=True)
-
-
 def cache_map(evil: zenoh.Session, team: int, team_map: TeamMap) -> Any:
     pub = zenoh.ext.declare_advanced_publisher(
         evil, keys.map_key("ifi", team), encoding=MSGPACK_ENCODING,
@@ -167,7 +163,7 @@ def test_a_forged_map_changes_no_client_and_does_not_last(router, mapped_gateway
         for c, _, frames in running:
             wait_for(lambda c=c, f=frames: real_map_named(c, f), timeout=20,
                      what="the gateway's map")
-        with attacker(router) as evil:
+        with zenoh_session(router, timestamping=True) as evil:
             heard: list[bytes] = []
             lock = threading.Lock()
 
@@ -214,7 +210,7 @@ def test_a_forged_map_changes_no_client_and_does_not_last(router, mapped_gateway
 def test_two_hundred_teams_maps_do_not_push_out_the_real_one(tmp_path, router) -> None:
     robot = tmp_path / "robot.toml"
     robot.write_text(ROBOT)
-    with attacker(router) as evil:
+    with zenoh_session(router, timestamping=True) as evil:
         # Before the robot is on: caches for 200 other teams (every joiner is handed all of
         # them), and the same maps put again and again, so a table that keeps the first 16
         # teams it hears is full when the real map comes.

@@ -210,7 +210,15 @@ def test_cli_refuses_a_bad_map_in_one_line(tmp_path: Path, command: list[str]) -
 def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path: Path) -> None:
     import threading
 
-    from gwutil import GatewayProc, client, free_port, serve_args, wait_for, zenoh_session
+    from gwutil import (
+        GatewayProc,
+        client,
+        free_port,
+        serve_args,
+        wait_for,
+        wait_matching,
+        zenoh_session,
+    )
 
     from ifi_client.protocol.messages import Frame
 
@@ -246,11 +254,10 @@ def test_the_map_reaches_a_late_client_and_hostile_maps_change_nothing(tmp_path:
                 # a loaded machine: the attacker blocks, so all three arrive to be refused. An
                 # advanced subscriber holds live samples while a history query of its own is
                 # unanswered, up to Zenoh's 10 s query timeout: hence the longer wait.
-                pub = evil.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-                wait_for(lambda: pub.matching_status.matching, what="a subscriber, heard")
+                wait_matching(evil, key)
                 for payload in (b"\xc1", msgpack.packb({"pwm1": {"name": "bad name"}}),
                                 b"\x00" * (MAX_MAP_BYTES + 10)):
-                    pub.put(payload)
+                    evil.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                 wait_for(lambda: maps.errors >= 3, timeout=30,
                          what=lambda: f"three refused maps, not {maps.errors}: {maps.last_error!r}")
             assert "entry pwm1" in maps.last_error or "more than" in maps.last_error

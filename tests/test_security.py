@@ -161,11 +161,6 @@ def speak_for_the_gateway(evil: zenoh.Session, fake: StatusFrame) -> tuple[Any, 
     return cache, queryable
 
 
-def attacker(port: int, timestamping: bool = True) -> zenoh.Session:
-    """Another laptop on the pit network: a plain session on the same router."""
-    return zenoh_session(port, timestamping)
-
-
 def frames_of(c: Collector) -> list[Frame]:
     return c.frames()
 
@@ -176,7 +171,7 @@ def genuine(f: Frame) -> bool:
 
 @pytest.mark.e2e
 def test_lies_on_the_status_key_are_dropped_and_counted(router, gateway) -> None:
-    with client(router) as c, attacker(router, timestamping=False) as evil:
+    with client(router) as c, zenoh_session(router) as evil:
         got = Collector()
         sub = c.subscribe("status", team=1234, callback=got, history=False)
         wait_for(lambda: len(got) >= 3, timeout=15, what="genuine status frames")
@@ -204,7 +199,7 @@ def test_lies_on_the_status_key_are_dropped_and_counted(router, gateway) -> None
 @pytest.mark.e2e
 def test_history_ignores_invalid_cached_samples(router, gateway) -> None:
     lie = {**forged_status().to_dict(), "main_battery_raw": 183}  # 0.0 V beside 183 counts
-    with attacker(router) as evil:
+    with zenoh_session(router, timestamping=True) as evil:
         cache = zenoh.ext.declare_advanced_publisher(
             evil, "ifi/1234/status", encoding=MSGPACK_ENCODING,
             cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
@@ -222,7 +217,7 @@ def test_history_ignores_invalid_cached_samples(router, gateway) -> None:
 @pytest.mark.e2e
 def test_pinned_client_ignores_another_sessions_cache_replies_and_puts(router, gateway) -> None:
     fake = forged_status()
-    with attacker(router) as evil:
+    with zenoh_session(router, timestamping=True) as evil:
         cache, queryable = speak_for_the_gateway(evil, fake)
         # Unpinned, a self-consistent forgery from a cache reaches a late joiner: the checks
         # cannot catch it, but the client says that two sessions publish for team 1234.
@@ -260,7 +255,7 @@ def test_pinned_client_ignores_another_sessions_cache_replies_and_puts(router, g
 def test_latest_skips_garbage_and_lying_replies(router, gateway) -> None:
     bad = [b"\xc1", b"\x93\x01\x02\x03", msgpack.packb({**forged_status().to_dict(),
                                                          "main_battery_volts": float("nan")})]
-    with attacker(router) as evil, client(router) as c:
+    with zenoh_session(router, timestamping=True) as evil, client(router) as c:
         replies = evil.declare_queryable(
             "ifi/**", lambda q: [q.reply("ifi/1234/status", p, encoding=MSGPACK_ENCODING)
                                  for p in bad])
@@ -273,7 +268,7 @@ def test_latest_skips_garbage_and_lying_replies(router, gateway) -> None:
 
 @pytest.mark.e2e
 def test_a_token_alone_is_not_a_gateway(router, gateway) -> None:
-    with attacker(router) as evil, client(router) as c:
+    with zenoh_session(router, timestamping=True) as evil, client(router) as c:
         wait_for(lambda: c.gateways(timeout=0.5) == ["test-gw"], timeout=15, what="gateway")
         evil_token = evil.liveliness().declare_token("ifi/gateway/evil")
         squat = evil.liveliness().declare_token("ifi/gateway/test-gw")
@@ -288,7 +283,7 @@ def test_a_token_alone_is_not_a_gateway(router, gateway) -> None:
 
 @pytest.mark.e2e
 def test_raw_and_health_lies_are_dropped(router, gateway) -> None:
-    with attacker(router) as evil, client(router) as c:
+    with zenoh_session(router, timestamping=True) as evil, client(router) as c:
         raws, healths = Collector(), Collector()
         raw_sub = c.subscribe("raw", team=1234, callback=raws, history=False)
         health_sub = c.subscribe_health(healths)
@@ -535,7 +530,7 @@ def test_rust_client_pinned_ignores_another_session(router, gateway) -> None:
     run = [str(target / "debug" / "examples" / "watch"), "--mode", "client", "--connect",
            ep(router), "--no-multicast"]
     fake = forged_status()
-    with attacker(router) as evil, client(router) as c:
+    with zenoh_session(router, timestamping=True) as evil, client(router) as c:
         wait_for(lambda: c.latest("status", 1234, timeout=0.5) is not None, timeout=15,
                  what="status")
         cache, queryable = speak_for_the_gateway(evil, fake)

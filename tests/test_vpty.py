@@ -190,10 +190,6 @@ def test_exit_line_counts_delivered_and_stale_apart() -> None:
     assert f"{port.unread_at_close} unread at exit" in line
 
 
-def _attacker(port: int) -> zenoh.Session:
-    return zenoh_session(port, timestamping=True)
-
-
 def _raw(team: int, frame: str, raw: bytes, seq: int = 0) -> bytes:
     return RawPacket(seq, 0, frame, team, raw).to_msgpack()
 
@@ -212,7 +208,7 @@ def test_only_real_packets_from_the_followed_gateway_reach_the_program(tmp_path:
         assert vpty.stdout is not None
         path = vpty.stdout.readline().strip()
         ser = serial.Serial(path, 19200, timeout=0.2)
-        with _attacker(port) as evil:
+        with zenoh_session(port, timestamping=True) as evil:
             legacy = real[2]  # a Legacy packet of team 1234
             assert decode_packet(legacy).FRAME == "legacy"
             other_team = bytearray(legacy)

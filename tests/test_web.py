@@ -374,10 +374,6 @@ def test_screenshot_waits_for_the_alarm_it_promises(tmp_path) -> None:
 
 # -- hostile messages and hostile connections --------------------------------------------------
 
-def attacker_session(port: int) -> zenoh.Session:
-    return zenoh_session(port)
-
-
 def health_map(name: str, **changes: object) -> dict:
     case = load_vectors("health")[0]
     d = msgpack.unpackb(bytes.fromhex(case["msgpack"]), raw=False)
@@ -404,7 +400,7 @@ def served(tmp_path):
 
 def test_bad_health_messages_are_contained_and_json_never_carries_nan(served) -> None:
     zport, web = served
-    with attacker_session(zport) as evil:
+    with zenoh_session(zport) as evil:
         bad = [health_map("bytes-gw", extra={"zenoh_state": b"\x00\xff", "x": b"\x01"}),
                health_map("nan-gw", uptime_s=float("nan"),
                           rates_hz={"oi": float("inf"), "legacy": float("nan")}),
@@ -426,7 +422,7 @@ def test_bad_health_messages_are_contained_and_json_never_carries_nan(served) ->
 
 def test_gateway_table_is_capped_and_the_live_gateway_kept(served) -> None:
     zport, web = served
-    with attacker_session(zport) as evil:
+    with zenoh_session(zport) as evil:
         d = health_map("x")
         for i in range(50_000):  # invented gateway names, one health each
             d["name"] = f"fake{i}"
@@ -483,7 +479,7 @@ def test_an_event_stream_that_does_not_drain_is_closed(served) -> None:
     s.connect(("127.0.0.1", web.http))
     s.sendall(b"GET /events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
     try:
-        with attacker_session(zport) as evil:  # health at a high rate fills the stream faster
+        with zenoh_session(zport) as evil:  # health at a high rate fills the stream faster
             d = health_map("filler", source="y" * 8000)
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline:
@@ -626,7 +622,7 @@ def test_network_text_loses_format_and_separator_characters_on_the_page(served, 
                                                                          ) -> None:
     zport, web = served
     evil = "evil\u202esim\u2028x\u200by\u2066z\x1b[2J"
-    with attacker_session(zport) as s:
+    with zenoh_session(zport) as s:
         browser.get(web.url)
         wait_for(lambda: state_of(browser) == "live", 30, "the page going live")
 

@@ -1166,9 +1166,15 @@ impl Client {
                 by_session.entry(session).or_default().push(frame);
             }
         }
-        let speaker = match self.pin {
-            Some(_) => None,
-            None => self.speaker(team).await?,
+        // Whose history it is matters only when more than one session answered or refused.
+        let others = refusals
+            .iter()
+            .filter(|(s, _)| !by_session.contains_key(&Some(s.clone())))
+            .count();
+        let speaker = if self.pin.is_none() && by_session.len() + others > 1 {
+            self.speaker(team).await?
+        } else {
+            None
         };
         // The speaker's refusal stands whatever others answered; another's only when no
         // session answered at all (as Python's standing_refusal).

@@ -538,10 +538,9 @@ async fn history_returns_every_valid_frame_in_range_oldest_first() {
     let mut want = kept.clone();
     want.sort_by_key(Frame::seq);
     assert_eq!(got, want, "every valid frame, oldest first");
-    // The time range, then (unpinned) the latest frames, which say whose history it is.
     assert_eq!(
         ranges.lock().unwrap().as_slice(),
-        [Some("[now(-60000ms)..]".to_string()), None]
+        [Some("[now(-60000ms)..]".to_string())]
     );
 
     // Without a range the same queryable answers the latest only, as the gateway does.
